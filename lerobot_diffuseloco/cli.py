@@ -63,6 +63,62 @@ def _collect(args: argparse.Namespace) -> int:
     return run_cli(args)
 
 
+def _export(args: argparse.Namespace) -> int:
+    from lerobot_diffuseloco.runtime.export import export
+
+    report = export(args.policy, args.out, tokens=args.tokens, seed=args.seed)
+    print(f"exported {report['out']} ({report['bytes'] / 1e6:.1f} MB): {report['params']:,} parameters, "
+          f"{report['denoising_steps']} denoising steps in one graph, plan of {report['plan_length']} actions; "
+          f"max |ONNX - PyTorch| on the actions {report['max_abs_error_vs_pytorch']:.2e}")  # fmt: skip
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from lerobot_diffuseloco.runtime import bench
+
+    out = Path(args.json) if args.json else None
+    if out is not None and out.is_dir():
+        raise ValueError(f"--json must be a file path, got the directory {str(out)!r}")
+    report = bench.run_bench(args.preset, checkpoint=args.checkpoint, threads=args.threads,
+                             backends=tuple(args.backends), rounds=args.rounds, seconds=args.seconds,
+                             tokens=args.tokens)  # fmt: skip
+    bench.print_report(report)
+    if out is not None:
+        print(f"results: {bench.write_json(report, out)}")
+    return 0
+
+
+def _control(args: argparse.Namespace) -> int:
+    import json
+
+    import gymnasium as gym
+
+    import gym_legged  # noqa: F401
+    from lerobot_diffuseloco.runtime.backends import make_runtime_backend
+    from lerobot_diffuseloco.runtime.controller import RealtimeController
+
+    backend = make_runtime_backend(args.policy, args.backend, threads=args.threads, seed=args.seed)
+    env = gym.make(args.env, obs_type="dict", fixed_command=tuple(args.command), randomization=args.randomization)
+    try:
+        report = RealtimeController(backend, rate_hz=args.rate).run(env, seconds=args.seconds, seed=args.seed,
+                                                                    command=tuple(args.command))  # fmt: skip
+    finally:
+        env.close()
+    d = report.to_dict()
+    lat = d["latency_ms"]
+    print(f"{d['backend']} at {d['rate_hz']:g} Hz: {d['steps']} steps, {'FELL' if d['fell'] else 'stayed up'}; "
+          f"latency p50 {lat['p50']:.2f} / p90 {lat['p90']:.2f} / p99 {lat['p99']:.2f} / max {lat['max']:.2f} ms; "
+          f"missed deadlines {d['missed_deadlines']}, fallback steps {d['fallback_steps']}, held {d['held_steps']}, "
+          f"clamped {d['clamped_steps']}, rejected plans {d['rejected_plans']}; mean (vx, vy, wz) "
+          f"{', '.join(f'{v:.2f}' for v in d['mean_velocity'])} for command "
+          f"{', '.join(f'{v:g}' for v in args.command)}")  # fmt: skip
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(d, indent=2) + "\n")
+        print(f"report: {args.json}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="diffuseloco", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -119,6 +175,48 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_collect_arguments(co)
     co.set_defaults(func=_collect)
+
+    from lerobot_diffuseloco.runtime.backends import BACKENDS
+
+    ex = sub.add_parser("export", help="a checkpoint to one ONNX graph of its whole K-step sample, checked against "
+                        "PyTorch (docs/runtime.md)")  # fmt: skip
+    ex.add_argument("--policy", required=True, help="a checkpoint folder (pretrained_model), or 'default'")
+    ex.add_argument("--out", required=True, help="the .onnx file to write")
+    ex.add_argument(
+        "--tokens",
+        type=int,
+        default=None,
+        help="action tokens to compute (default all: the full plan; fewer: a shorter fallback plan)",
+    )
+    ex.add_argument("--seed", type=int, default=0, help="seed of the inputs the export is checked on")
+    ex.set_defaults(func=_export)
+
+    be = sub.add_parser("bench", help="batch-1 inference frequency of each backend, in one run (docs/benchmarks.md)")
+    be.add_argument("--preset", default="default", help="default (the shipped policy) or paper (its size, untrained)")
+    be.add_argument("--checkpoint", default=None, help="time this checkpoint folder instead of a preset")
+    be.add_argument("--backends", nargs="+", default=["torch_eager", "torch_cached", "onnxruntime"],
+                    choices=BACKENDS, metavar="BACKEND", help=f"any of {' '.join(BACKENDS)}")  # fmt: skip
+    be.add_argument("--threads", type=int, default=None, help="intra-op threads (default: every core)")
+    be.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds (default 5)")
+    be.add_argument("--seconds", type=float, default=1.0, help="seconds per backend and round (default 1)")
+    be.add_argument("--tokens", type=int, default=None, help="action tokens of the exported graph (default all)")
+    be.add_argument("--json", default=None, metavar="OUT", help="write the results as JSON to this file")
+    be.set_defaults(func=_bench)
+
+    ct = sub.add_parser("control", help="drive the sim robot in closed loop in real time with the deadline-aware "
+                        "controller (docs/runtime.md)")  # fmt: skip
+    ct.add_argument("--policy", default="default", help="a checkpoint folder, an exported .onnx file, or 'default'")
+    ct.add_argument("--backend", default="onnxruntime", choices=BACKENDS, help="backend (default onnxruntime)")
+    ct.add_argument("--rate", type=float, default=50.0, help="control rate in Hz (default 50, the env's)")
+    ct.add_argument("--seconds", type=float, default=10.0, help="seconds to run (default 10)")
+    ct.add_argument("--command", type=float, nargs=3, default=[0.5, 0.0, 0.0], metavar=("VX", "VY", "WZ"),
+                    help="velocity command held for the run (default 0.5 0 0)")  # fmt: skip
+    ct.add_argument("--env", default="Go1Locomotion-v0", help="env id (default Go1Locomotion-v0)")
+    ct.add_argument("--randomization", default="none", help="randomization preset of the env (default none)")
+    ct.add_argument("--threads", type=int, default=None, help="intra-op threads of the backend")
+    ct.add_argument("--seed", type=int, default=0)
+    ct.add_argument("--json", default=None, metavar="OUT", help="write the report as JSON to this file")
+    ct.set_defaults(func=_control)
     return parser
 
 

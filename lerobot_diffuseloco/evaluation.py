@@ -80,9 +80,11 @@ TASKS: dict[str, Task] = {
 #: Condition -> the env's ``randomization`` preset.
 CONDITIONS: dict[str, str] = {"nominal": "none", "shifted": "shifted"}
 #: Policy specs, for error messages and ``--help``.
-POLICY_SPECS: tuple[str, ...] = ("stand", *(f"expert:{s}" for s in SKILLS), "expert:mix")
-#: Specs that a later release serves.
-_CHECKPOINT_SPEC = "a DiffuseLoco checkpoint folder (the pretrained_model folder lerobot-train writes)"
+POLICY_SPECS: tuple[str, ...] = ("default", "stand", *(f"expert:{s}" for s in SKILLS), "expert:mix")
+_CHECKPOINT_SPEC = (
+    "a DiffuseLoco checkpoint folder (the pretrained_model folder lerobot-train writes) or an exported .onnx "
+    "file (diffuseloco export; run on ONNX Runtime)"
+)
 #: Envs that have source experts.
 _EXPERT_ENVS = ("Go1Locomotion-v0", "gym_legged/Go1Locomotion-v0")
 
@@ -126,9 +128,9 @@ def check_condition(condition: str) -> str:
 def parse_policy_spec(spec: str) -> tuple[str, str]:
     """Split and validate a policy spec without building the policy.
 
-    Returns ``("stand", "")``, ``("expert", skill)``, ``("expert", "mix")`` or
-    ``("checkpoint", folder)``. Raises ValueError, listing the valid specs, for anything else
-    (``default`` included: no trained DiffuseLoco policy ships yet).
+    Returns ``("stand", "")``, ``("expert", skill)``, ``("expert", "mix")``,
+    ``("checkpoint", folder)`` (``default``: the shipped checkpoint) or ``("onnx", file)``.
+    Raises ValueError, listing the valid specs, for anything else.
     """
     if not isinstance(spec, str):
         raise ValueError(f"a policy spec must be a string, got {spec!r}; valid specs: {list(POLICY_SPECS)}")
@@ -152,10 +154,13 @@ def parse_policy_spec(spec: str) -> tuple[str, str]:
             )
         return "checkpoint", spec
     if spec == "default":
-        raise ValueError(
-            f"policy spec 'default': the shipped DiffuseLoco policy does not exist yet (no trained checkpoint "
-            f"ships); available specs: {list(POLICY_SPECS)} or a checkpoint folder"
-        )
+        from lerobot_diffuseloco.runtime.backends import resolve_policy_path
+
+        return "checkpoint", str(resolve_policy_path(spec))
+    if spec.endswith(".onnx"):
+        if not Path(spec).is_file():
+            raise ValueError(f"policy spec {spec!r}: no such file (write one with diffuseloco export)")
+        return "onnx", spec
     raise ValueError(f"unknown policy spec {spec!r}; valid specs: {list(POLICY_SPECS)} or {_CHECKPOINT_SPEC}")
 
 
@@ -263,11 +268,11 @@ def _import_make_expert() -> Callable[[str], LocomotionPolicy]:
 
 
 def make_policy(spec: str, env_id: str = DEFAULT_ENV) -> LocomotionPolicy:
-    """Build the policy a spec names: ``stand``, ``expert:<skill>``, ``expert:mix`` or a checkpoint folder.
+    """Build the policy a spec names: ``default``, ``stand``, ``expert:<skill>``, ``expert:mix``, a
+    checkpoint folder or an exported ``.onnx`` file.
 
     ``expert:*`` imports :mod:`gym_legged.go1.experts` only after the spec is validated.
-    Raises ValueError naming the valid specs for an unknown one, and for ``default`` (no
-    trained checkpoint ships yet).
+    Raises ValueError naming the valid specs for an unknown one.
     """
     kind, arg = parse_policy_spec(spec)
     if kind == "stand":
@@ -276,6 +281,11 @@ def make_policy(spec: str, env_id: str = DEFAULT_ENV) -> LocomotionPolicy:
         from lerobot_diffuseloco.checkpoint_policy import CheckpointPolicy
 
         return CheckpointPolicy(arg)
+    if kind == "onnx":
+        from lerobot_diffuseloco.runtime.backends import OnnxRuntimeBackend
+        from lerobot_diffuseloco.runtime.controller import RuntimePolicy
+
+        return RuntimePolicy(OnnxRuntimeBackend(arg, threads=1), name=f"onnx:{arg}")
     if env_id not in _EXPERT_ENVS:
         raise ValueError(f"source experts exist for {list(_EXPERT_ENVS)} only, not {env_id!r}")
     make_expert = _import_make_expert()
