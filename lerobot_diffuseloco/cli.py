@@ -66,9 +66,12 @@ def _collect(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from lerobot_diffuseloco.runtime.export import export
 
-    report = export(args.policy, args.out, tokens=args.tokens, seed=args.seed)
+    report = export(
+        args.policy, args.out, tokens=args.tokens, seed=args.seed, precision=args.precision, graph=args.graph
+    )
     print(f"exported {report['out']} ({report['bytes'] / 1e6:.1f} MB): {report['params']:,} parameters, "
-          f"{report['denoising_steps']} denoising steps in one graph, plan of {report['plan_length']} actions; "
+          f"{report['denoising_steps']} denoising steps in one {report['graph']} {report['precision']} graph, plan of "
+          f"{report['plan_length']} actions; "
           f"max |ONNX - PyTorch| on the actions {report['max_abs_error_vs_pytorch']:.2e}")  # fmt: skip
     return 0
 
@@ -188,6 +191,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="action tokens to compute (default all: the full plan; fewer: a shorter fallback plan)",
     )
+    ex.add_argument("--precision", default="fp32", choices=("fp32", "int8"),
+                    help="fp32 (default), or int8 weights (check closed-loop stability: docs/runtime.md)")  # fmt: skip
+    ex.add_argument("--graph", default="fused", choices=("fused", "traced"),
+                    help="fused: ONNX Runtime's fused attention (default, fastest there); traced: standard "
+                    "operators only (TensorRT, other runtimes)")  # fmt: skip
     ex.add_argument("--seed", type=int, default=0, help="seed of the inputs the export is checked on")
     ex.set_defaults(func=_export)
 

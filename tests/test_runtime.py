@@ -124,11 +124,34 @@ def test_sampler_checks_the_stats():
         FastSampler(model, bad)
 
 
+@pytest.mark.parametrize("switches", SWITCHES, ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()) or "paper")
+def test_fused_graph_matches_the_sampler(switches):
+    import onnxruntime as ort
+
+    from lerobot_diffuseloco.runtime.onnx_graph import build_fused_graph
+
+    model = tiny_model(**switches)
+    c = model.config
+    sampler = FastSampler(model, None).eval()
+    graph = build_fused_graph(sampler, "{}")
+    onnx.checker.check_model(graph)
+    state, goal = torch.randn(3, c.n_obs_steps, 42), torch.randn(3, c.n_obs_steps, 3)
+    noise = draw_noise(model, 3, generator=torch.Generator().manual_seed(1))
+    feed = {"state": state.numpy(), "goal": goal.numpy()}
+    if sampler.n_noise:
+        feed["noise"] = noise.numpy()
+    got = ort.InferenceSession(graph.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, feed)[0]
+    with torch.no_grad():
+        want = sampler(state, goal, noise).numpy()
+    np.testing.assert_allclose(got, want, atol=1e-5, rtol=1e-5)
+
+
 # ------------------------------------------------------------------ export
 def test_exported_graph_matches_pytorch_on_the_same_noise(checkpoint, exported):
     path, report = exported
     assert report["max_abs_error_vs_pytorch"] <= EXPORT_TOLERANCE
     meta = read_metadata(path)
+    assert meta["graph"] == "fused" and meta["precision"] == "fp32"
     assert meta["n_obs_steps"] == 3 and meta["plan_length"] == 3 and meta["noise_steps"] == 10
     loaded = load_checkpoint(checkpoint)
     state, goal = example_inputs(loaded, batch=4, seed=11)
@@ -143,11 +166,13 @@ def test_exported_graph_matches_pytorch_on_the_same_noise(checkpoint, exported):
     assert np.abs(reference).max() > 0.1
 
 
-def test_export_of_every_switch_and_of_a_cut_plan(tmp_path):
+@pytest.mark.parametrize("graph", ["fused", "traced"])
+def test_export_of_switches_and_of_a_cut_plan(tmp_path, graph):
     for i, switches in enumerate([{"objective": "bc"}, {"noise_scheduler": "ddim", "num_train_timesteps": 10,
                                                          "num_inference_steps": 5}]):  # fmt: skip
         ckpt = make_untrained_checkpoint(tmp_path / f"c{i}", **TINY, **switches)
-        report = export(ckpt, tmp_path / f"c{i}.onnx", tokens=4)
+        report = export(ckpt, tmp_path / f"c{i}.onnx", tokens=4, graph=graph)
+        assert report["graph"] == graph
         assert report["max_abs_error_vs_pytorch"] <= EXPORT_TOLERANCE
         assert report["plan_length"] == 1 and report["noise_steps"] == (0 if i == 0 else 1)
         names = [x.name for x in onnx.load(str(tmp_path / f"c{i}.onnx")).graph.input]
@@ -161,6 +186,10 @@ def test_export_bad_input_is_refused_and_writes_nothing(checkpoint, tmp_path):
         export(checkpoint, tmp_path)
     with pytest.raises(ValueError, match="tokens must be in"):
         export(checkpoint, tmp_path / "y.onnx", tokens=99)
+    with pytest.raises(ValueError, match="unknown precision 'fp8'; valid: fp32, int8"):
+        export(checkpoint, tmp_path / "y.onnx", precision="fp8")
+    with pytest.raises(ValueError, match="unknown graph 'jit'; valid: fused, traced"):
+        export(checkpoint, tmp_path / "y.onnx", graph="jit")
     assert not list(tmp_path.glob("*.onnx")) and not list(tmp_path.glob(".*tmp"))
     plain = tmp_path / "plain.onnx"
     onnx.save(onnx.helper.make_model(onnx.helper.make_graph([], "g", [], [])), str(plain))
@@ -188,6 +217,15 @@ def test_backends_seeded_alike_plan_alike(checkpoint, exported):
         make_backend("tpu", loaded)
     with pytest.raises(ValueError, match="runs a checkpoint folder, not the exported graph"):
         make_runtime_backend(exported[0], "torch_eager")
+
+
+def test_int8_export_is_close_and_named(checkpoint, tmp_path):
+    report = export(checkpoint, tmp_path / "q.onnx", precision="int8")
+    assert report["precision"] == "int8" and 0 < report["max_abs_error_vs_pytorch"] < 0.2
+    backend = make_backend("onnxruntime_int8", onnx_path=tmp_path / "q.onnx")
+    assert backend.name == "onnxruntime_int8"
+    with pytest.raises(ValueError, match="runs fp32 exports"):
+        make_backend("onnxruntime", onnx_path=tmp_path / "q.onnx")
 
 
 def test_tensorrt_without_a_gpu_says_how_to_install_it(exported):

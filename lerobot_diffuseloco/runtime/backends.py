@@ -13,7 +13,7 @@ PyTorch policy draws it, so backends seeded alike compute the same plan up to ro
 - :class:`TorchCachedBackend` (``torch_cached``): :class:`~.sampler.FastSampler` in PyTorch
   (memory and cross-attention keys / values once per control step);
 - :class:`OnnxRuntimeBackend` (``onnxruntime``): an exported graph on ONNX Runtime's CPU
-  provider;
+  provider (``onnxruntime_int8``: the graph exported with int8 weights);
 - :class:`TensorRTBackend` (``tensorrt``): the same graph through ONNX Runtime's TensorRT
   execution provider (needs ``onnxruntime-gpu``, TensorRT and an NVIDIA GPU).
 """
@@ -29,7 +29,13 @@ import torch
 from lerobot_diffuseloco.runtime.export import LoadedPolicy, read_metadata, reference_plan
 from lerobot_diffuseloco.runtime.sampler import FastSampler, draw_noise
 
-BACKENDS = ("torch_eager", "torch_cached", "onnxruntime", "tensorrt")
+BACKENDS = ("torch_eager", "torch_cached", "onnxruntime", "onnxruntime_int8", "tensorrt")
+#: Backends that run an exported graph, and the precision and graph they export it as.
+GRAPH_BACKENDS = {
+    "onnxruntime": ("fp32", "fused"),
+    "onnxruntime_int8": ("int8", "fused"),
+    "tensorrt": ("fp32", "traced"),
+}
 
 TENSORRT_HINT = (
     "the tensorrt backend needs an NVIDIA GPU, TensorRT and ONNX Runtime's GPU build: "
@@ -140,6 +146,8 @@ class OnnxRuntimeBackend(Backend):
         if not path.is_file():
             raise ValueError(f"no exported graph at {str(path)!r}; write one with `diffuseloco export`")
         self.meta = read_metadata(path)
+        if self.meta.get("precision", "fp32") != "fp32":
+            self.name = f"onnxruntime_{self.meta['precision']}"
         self.n_obs_steps = self.meta["n_obs_steps"]
         self.state_dim, self.goal_dim = self.meta["state_dim"], self.meta["goal_dim"]
         self.action_dim = self.meta["action_dim"]
@@ -188,6 +196,10 @@ class TensorRTBackend(OnnxRuntimeBackend):
         trt = ("TensorrtExecutionProvider", {"device_id": device_id, "trt_fp16_enable": fp16,
                                              "trt_engine_cache_enable": True,
                                              "trt_engine_cache_path": str(cache)})  # fmt: skip
+        if read_metadata(path).get("graph") == "fused":
+            raise ValueError(
+                f"{str(path)!r} uses ONNX Runtime's contrib attention; export with --graph traced for TensorRT"
+            )
         super().__init__(path, seed=seed, providers=[trt, ("CUDAExecutionProvider", {"device_id": device_id}),
                                                      "CPUExecutionProvider"])  # fmt: skip
         if self.providers[0] != "TensorrtExecutionProvider":
@@ -206,9 +218,14 @@ def make_backend(name: str, loaded: LoadedPolicy | None = None, onnx_path: str |
         return cls(loaded, seed=seed, threads=threads)
     if onnx_path is None:
         raise ValueError(f"the {name} backend needs an exported graph (diffuseloco export)")
-    if name == "tensorrt":
-        return TensorRTBackend(onnx_path, seed=seed)
-    return OnnxRuntimeBackend(onnx_path, seed=seed, threads=threads)
+    backend = TensorRTBackend(onnx_path, seed=seed) if name == "tensorrt" else \
+        OnnxRuntimeBackend(onnx_path, seed=seed, threads=threads)  # fmt: skip
+    precision = backend.meta.get("precision", "fp32")
+    if precision != GRAPH_BACKENDS[name][0]:
+        raise ValueError(
+            f"the {name} backend runs {GRAPH_BACKENDS[name][0]} exports; {str(onnx_path)!r} is {precision}"
+        )
+    return backend
 
 
 def cpu_threads() -> int:
@@ -253,6 +270,7 @@ def make_runtime_backend(spec: str | Path, backend: str = "onnxruntime", threads
         return make_backend(backend, loaded, seed=seed, threads=threads)
     if workdir is None:
         workdir = tempfile.mkdtemp(prefix="diffuseloco-export-")
-    onnx_path = Path(workdir) / "policy.onnx"
-    export(loaded, onnx_path)
+    precision, graph = GRAPH_BACKENDS[backend]
+    onnx_path = Path(workdir) / f"policy_{precision}_{graph}.onnx"
+    export(loaded, onnx_path, precision=precision, graph=graph)
     return make_backend(backend, onnx_path=onnx_path, seed=seed, threads=threads)

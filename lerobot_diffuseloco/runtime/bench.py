@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_diffuseloco.runtime.backends import cpu_threads, make_backend
+from lerobot_diffuseloco.runtime.backends import GRAPH_BACKENDS, cpu_threads, make_backend
 
 BENCH_PRESETS = ("default", "paper")
 
@@ -67,14 +67,16 @@ def run_bench(preset: str = "default", checkpoint: str | None = None, threads: i
         tmp = Path(tmp)
         path, source = resolve_checkpoint(preset, checkpoint, tmp)
         loaded = load_checkpoint(path)
-        onnx_path = tmp / "policy.onnx"
-        exported = export(loaded, onnx_path, tokens=tokens) if any(b in ("onnxruntime", "tensorrt")
-                                                                    for b in backends) else None  # fmt: skip
+        exported = {}
+        for precision, graph in sorted({GRAPH_BACKENDS[b] for b in backends if b in GRAPH_BACKENDS}):
+            exported[f"{precision}_{graph}"] = export(loaded, tmp / f"policy_{precision}_{graph}.onnx", tokens=tokens,
+                                                      precision=precision, graph=graph)  # fmt: skip
         state, goal = (x.numpy() for x in example_inputs(loaded, batch=1, seed=seed))
         runners = {}
         for name in backends:
             try:
-                runners[name] = make_backend(name, loaded, onnx_path, seed=seed, threads=threads)
+                graph = tmp / f"policy_{'_'.join(GRAPH_BACKENDS[name])}.onnx" if name in GRAPH_BACKENDS else None
+                runners[name] = make_backend(name, loaded, graph, seed=seed, threads=threads)
             except RuntimeError as e:  # tensorrt without a GPU: say why, time the others
                 print(f"bench: skipping {name}: {e}")
         per_round: dict[str, list[float]] = {name: [] for name in runners}
@@ -103,7 +105,7 @@ def run_bench(preset: str = "default", checkpoint: str | None = None, threads: i
         "threads": threads,
         "hz": hz,
         "checkpoint": source if checkpoint is None else str(path),
-        "tokens": exported["tokens"] if exported else config.horizon,
+        "tokens": next(iter(exported.values()))["tokens"] if exported else config.horizon,
         "batch": 1,
         "rounds": rounds,
         "hz_per_round": per_round,
@@ -119,7 +121,7 @@ def run_bench(preset: str = "default", checkpoint: str | None = None, threads: i
         "cpu": _cpu_name(),
     }
     if exported:
-        report["export_max_abs_error"] = exported["max_abs_error_vs_pytorch"]
+        report["export_max_abs_error"] = {p: e["max_abs_error_vs_pytorch"] for p, e in exported.items()}
     return report
 
 

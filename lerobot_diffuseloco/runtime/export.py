@@ -32,6 +32,8 @@ from lerobot_diffuseloco.runtime.sampler import ACTION_KEY, GOAL_KEY, STATE_KEY,
 #: Largest difference allowed between the graph's actions and PyTorch's on export.
 EXPORT_TOLERANCE = 1e-4
 OPSET = 18
+PRECISIONS = ("fp32", "int8")
+GRAPHS = ("fused", "traced")
 METADATA_KEY = "diffuseloco"
 
 
@@ -152,13 +154,25 @@ def read_metadata(path: str | Path) -> dict:
     )
 
 
-def export(checkpoint: str | Path, out: str | Path, tokens: int | None = None, seed: int = 0) -> dict:
+def export(checkpoint: str | Path, out: str | Path, tokens: int | None = None, seed: int = 0,
+           precision: str = "fp32", graph: str = "fused") -> dict:  # fmt: skip
     """Export ``checkpoint`` to ``out`` (ONNX), check it against PyTorch, and return a report.
 
     ``tokens``: action tokens computed (default all: the full plan a_t .. a_{t+n_future-1}).
-    The file is written to a temporary name and renamed once checked, so ``out`` is
-    either the previous file or a checked export, never half written.
+    ``graph``: "fused" (built node by node with ONNX Runtime's fused attention:
+    :mod:`~.onnx_graph`, the fastest on ONNX Runtime) or "traced" (``torch.onnx.export`` of
+    the sampler, standard operators only: for TensorRT and other runtimes).
+    ``precision``: "fp32", or "int8" (ONNX Runtime's dynamic quantization of every weight
+    matrix, per output channel; activations quantized on the fly). The fp32 graph must match
+    PyTorch within :data:`EXPORT_TOLERANCE`; an int8 graph's difference is reported, not
+    bounded: judge it by closed-loop stability (docs/runtime.md). The file is written to a
+    temporary name and renamed once checked, so ``out`` is either the previous file or a
+    checked export, never half written.
     """
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; valid: {', '.join(PRECISIONS)}")
+    if graph not in GRAPHS:
+        raise ValueError(f"unknown graph {graph!r}; valid: {', '.join(GRAPHS)}")
     import onnx
     import onnxruntime as ort
 
@@ -181,24 +195,33 @@ def export(checkpoint: str | Path, out: str | Path, tokens: int | None = None, s
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
     os.close(fd)
     try:
-        args, names, axes = (state, goal), ["state", "goal"], {"state": {0: "batch"}, "goal": {0: "batch"}}
-        if sampler.n_noise:
-            args, names, axes = (*args, noise_c), [*names, "noise"], {**axes, "noise": {1: "batch"}}
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and tracer notes
-            torch.onnx.export(sampler, args, tmp, input_names=names, output_names=["actions"],
-                              dynamic_axes={**axes, "actions": {0: "batch"}}, opset_version=OPSET,
-                              dynamo=False)  # fmt: skip
-        model = onnx.load(tmp)
-        meta = metadata(loaded, sampler)
-        model.metadata_props.add(key=METADATA_KEY, value=json.dumps(meta))
-        onnx.checker.check_model(model)
-        onnx.save(model, tmp)
-        sess = ort.InferenceSession(tmp, providers=["CPUExecutionProvider"])
+        meta = {**metadata(loaded, sampler), "precision": precision, "graph": graph}
+        if graph == "traced":
+            args, names, axes = (state, goal), ["state", "goal"], {"state": {0: "batch"}, "goal": {0: "batch"}}
+            if sampler.n_noise:
+                args, names, axes = (*args, noise_c), [*names, "noise"], {**axes, "noise": {1: "batch"}}
+            with warnings.catch_warnings(), torch.no_grad():
+                warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and tracer notes
+                torch.onnx.export(sampler, args, tmp, input_names=names, output_names=["actions"],
+                                  dynamic_axes={**axes, "actions": {0: "batch"}}, opset_version=OPSET,
+                                  dynamo=False)  # fmt: skip
+        else:
+            from lerobot_diffuseloco.runtime.onnx_graph import build_fused_graph
+
+            onnx.save(build_fused_graph(sampler, json.dumps(meta)), tmp)
         feed = {"state": state.numpy(), "goal": goal.numpy()}
         if sampler.n_noise:
             feed["noise"] = noise_c.numpy()
-        got = sess.run(None, feed)[0]
+
+        def finish_and_check() -> np.ndarray:
+            model = onnx.load(tmp)
+            del model.metadata_props[:]
+            model.metadata_props.add(key=METADATA_KEY, value=json.dumps(meta))
+            onnx.checker.check_model(model)
+            onnx.save(model, tmp)
+            return ort.InferenceSession(tmp, providers=["CPUExecutionProvider"]).run(None, feed)[0]
+
+        got = finish_and_check()
         err_ref = float(np.abs(got - reference.numpy()).max())
         err_fast = float(np.abs(got - fast.numpy()).max())
         if not err_ref <= EXPORT_TOLERANCE:
@@ -206,6 +229,23 @@ def export(checkpoint: str | Path, out: str | Path, tokens: int | None = None, s
                 f"the exported graph's actions differ from PyTorch's by {err_ref:.3g} (> {EXPORT_TOLERANCE}); "
                 f"nothing written to {str(out)!r}"
             )
+        if precision == "int8":
+            import logging
+
+            from onnxruntime.quantization import QuantType, quantize_dynamic
+
+            root, level = logging.getLogger(), logging.getLogger().level
+            root.setLevel(max(level, logging.ERROR))  # quiet its "consider pre-processing" hint
+            try:
+                options = {"MatMulConstBOnly": True, "DefaultTensorType": onnx.TensorProto.FLOAT}
+                quantize_dynamic(tmp, tmp, weight_type=QuantType.QInt8, per_channel=True, extra_options=options)
+            finally:
+                root.setLevel(level)
+            got = finish_and_check()
+            if not np.all(np.isfinite(got)):
+                raise RuntimeError(f"the int8 graph gives non-finite actions; nothing written to {str(out)!r}")
+            err_ref = float(np.abs(got - reference.numpy()).max())
+            err_fast = float(np.abs(got - fast.numpy()).max())
         os.replace(tmp, out)
     finally:
         if os.path.exists(tmp):
