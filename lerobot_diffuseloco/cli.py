@@ -22,6 +22,14 @@ def _demo(args: argparse.Namespace) -> int:
         for r in results:
             print_table(r)
         print(f"experts: {Path(args.out) / 'experts.json'}, {Path(args.out) / 'experts.png'}")
+    if args.policy_trials > 0:
+        from lerobot_diffuseloco.demo import print_control, run_default_policy
+        from lerobot_diffuseloco.evaluation import print_table
+
+        report = run_default_policy(Path(args.out), trials=args.policy_trials, seed=args.seed)
+        print_table(report["evaluation"])
+        print_control(report["control"])
+        print(f"default policy: {Path(args.out) / 'default_policy.json'}")
     return 0
 
 
@@ -135,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--expert-trials", type=int, default=8,
                       help="trials per task of the source experts' evaluation (0 skips it)")  # fmt: skip
+    demo.add_argument("--policy-trials", type=int, default=8,
+                      help="trials per task of the shipped DiffuseLoco policy's evaluation (0 skips it and the "
+                      "real-time control run)")  # fmt: skip
     demo.set_defaults(func=_demo)
 
     from gym_legged.go1.experts import TRAINED_PARAMS
@@ -236,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
         build_parser().error(f"--num-envs must be at least 1, got {args.num_envs}")
     if getattr(args, "expert_trials", 0) < 0:
         build_parser().error(f"--expert-trials must be 0 (skip) or more, got {args.expert_trials}")
+    if getattr(args, "policy_trials", 0) < 0:
+        build_parser().error(f"--policy-trials must be 0 (skip) or more, got {args.policy_trials}")
     try:
         return args.func(args)
     except ValueError as e:

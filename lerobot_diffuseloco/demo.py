@@ -1,15 +1,15 @@
 """``diffuseloco demo``: the main job on the shipped defaults.
 
-For now (the envs, the source experts and the evaluation protocol are what has landed) it
-reports two things:
+It reports three things:
 
 * the env: batched rollouts of N robots under the dataset's domain randomization with the
   standing controller (zero action: hold the default pose through the PD loop), the falls,
   contacts and reward terms that evaluation reads, the env's step rates, a rendered frame;
 * the source experts under the evaluation protocol (docs/evaluation.md): each expert on
-  its own tasks, the table printed, the JSON and a plot written.
-
-It grows into the policy-versus-experts report as the pipeline lands.
+  its own tasks, the table printed, the JSON and a plot written;
+* the shipped DiffuseLoco policy: exported to ONNX, evaluated on every task under the
+  same protocol on ONNX Runtime, then driving one robot in real time at 50 Hz through the
+  deadline-aware controller (docs/runtime.md), its latencies reported.
 """
 
 from __future__ import annotations
@@ -137,6 +137,42 @@ def evaluate_experts(out: Path, trials: int = 8, seed: int = 0, condition: str =
     (out / "experts.json").write_text(json.dumps(results, indent=2, allow_nan=False))
     _plot_experts(results, out / "experts.png")
     return results
+
+
+def run_default_policy(out: Path, trials: int = 8, seed: int = 0, control_seconds: float = 5.0) -> dict:
+    """The shipped policy: export, the evaluation protocol on every task, a real-time control run.
+
+    Writes ``default_policy.onnx`` and ``default_policy.json`` (the evaluation result and the
+    controller's report) in ``out``.
+    """
+    import gymnasium as gym
+
+    import gym_legged  # noqa: F401
+    from lerobot_diffuseloco import evaluation as ev
+    from lerobot_diffuseloco.runtime.backends import OnnxRuntimeBackend
+    from lerobot_diffuseloco.runtime.controller import RealtimeController
+    from lerobot_diffuseloco.runtime.export import export
+
+    onnx_path = out / "default_policy.onnx"
+    exported = export("default", onnx_path)
+    result = ev.evaluate(str(onnx_path), trials=trials, seed=seed)
+    env = gym.make("Go1Locomotion-v0", obs_type="dict", randomization="none", fixed_command=(0.5, 0.0, 0.0))
+    try:
+        control = RealtimeController(OnnxRuntimeBackend(onnx_path, threads=1, seed=seed)).run(
+            env, seconds=control_seconds, seed=seed, command=(0.5, 0.0, 0.0))  # fmt: skip
+    finally:
+        env.close()
+    report = {"export": exported, "evaluation": result, "control": control.to_dict()}
+    (out / "default_policy.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def print_control(control: dict) -> None:
+    lat = control["latency_ms"]
+    print(f"real-time control, {control['backend']} at {control['rate_hz']:g} Hz, command 0.5 m/s: "
+          f"{control['steps']} steps, {'FELL' if control['fell'] else 'stayed up'}, mean vx "
+          f"{control['mean_velocity'][0]:.2f} m/s; inference p50 {lat['p50']:.1f} / p99 {lat['p99']:.1f} / "
+          f"max {lat['max']:.1f} ms, missed deadlines {control['missed_deadlines']}")  # fmt: skip
 
 
 def _plot_experts(results: list[dict], path: Path) -> None:

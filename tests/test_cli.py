@@ -11,7 +11,8 @@ from lerobot_diffuseloco.cli import main
 
 
 def test_demo_writes_its_report(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--seconds", "1", "--num-envs", "2", "--expert-trials", "1"]) == 0
+    args = ["--seconds", "1", "--num-envs", "2", "--expert-trials", "1", "--policy-trials", "1"]
+    assert main(["demo", "--out", str(tmp_path), *args]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["robots"] == 2 and report["falls"] == 0
     assert 0.2 < report["base_height_mean_m"] < 0.3
@@ -24,6 +25,17 @@ def test_demo_writes_its_report(tmp_path, capsys):
     assert [r["policy"] for r in experts] == ["expert:trot", "expert:pace", "expert:turn_left", "expert:turn_right"]
     assert set(experts[0]["tasks"]) == {"forward_0.3", "forward_0.5", "forward_0.7"}
     assert (tmp_path / "experts.png").stat().st_size > 1000
+    policy = json.loads((tmp_path / "default_policy.json").read_text())
+    assert policy["export"]["max_abs_error_vs_pytorch"] < 1e-4 and (tmp_path / "default_policy.onnx").is_file()
+    assert set(policy["evaluation"]["tasks"]) == {
+        "forward_0.3",
+        "forward_0.5",
+        "forward_0.7",
+        "turn_left",
+        "turn_right",
+    }
+    assert policy["control"]["steps"] > 0 and policy["control"]["latency_ms"]["p50"] > 0
+    assert "real-time control" in printed
 
 
 def test_demo_rejects_bad_arguments(tmp_path):
@@ -35,6 +47,8 @@ def test_demo_rejects_bad_arguments(tmp_path):
     with pytest.raises(SystemExit) as exit_info:
         main(["demo", "--out", str(tmp_path), "--expert-trials", "-1"])
     assert exit_info.value.code == 2
+    with pytest.raises(SystemExit):
+        main(["demo", "--out", str(tmp_path), "--policy-trials", "-1"])
     assert main(["demo", "--out", str(tmp_path), "--seconds", "0.1", "--randomization", "wild"]) == 2
     assert not (tmp_path / "report.json").exists()
 

@@ -196,6 +196,9 @@ def test_expert_specs_are_validated_before_importing_the_experts(monkeypatch):
     assert parse_policy_spec("expert:mix") == ("expert", "mix")
     assert parse_policy_spec("expert:trot") == ("expert", "trot")
     assert parse_policy_spec("stand") == ("stand", "")
+    from lerobot_diffuseloco.default_policy import DEFAULT_CHECKPOINT
+
+    assert parse_policy_spec("default") == ("checkpoint", str(DEFAULT_CHECKPOINT))
 
 
 def test_bad_input_names_the_valid_choices(tmp_path):
@@ -205,8 +208,8 @@ def test_bad_input_names_the_valid_choices(tmp_path):
         evaluate("stand", condition="wild")
     with pytest.raises(ValueError, match=r"unknown policy spec 'mpc'.*stand.*expert:mix"):
         evaluate("mpc")
-    with pytest.raises(ValueError, match="not.*yet.*stand"):
-        make_policy("default", "Go1Locomotion-v0")
+    with pytest.raises(ValueError, match="no such file"):
+        make_policy(str(tmp_path / "missing.onnx"), "Go1Locomotion-v0")
     with pytest.raises(ValueError, match="is a folder but not a DiffuseLoco checkpoint"):
         make_policy(str(tmp_path), "Go1Locomotion-v0")
     with pytest.raises(ValueError, match=r"unknown env 'Cheetah-v0'.*Go1Locomotion-v0"):

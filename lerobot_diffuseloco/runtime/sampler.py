@@ -41,6 +41,10 @@ def scheduler_coefficients(model: DiffuseLocoModel) -> list[dict[str, float | in
     """
     config = model.config
     sched = model.noise_scheduler
+    if config.noise_scheduler == "ddpm" and sched.config.variance_type != "fixed_small":
+        raise ValueError(f"the runtime implements DDPM's 'fixed_small' variance, not {sched.config.variance_type!r}")
+    if sched.config.thresholding:
+        raise ValueError("the runtime does not implement dynamic thresholding (the scheduler's `thresholding`)")
     sched.set_timesteps(config.num_inference_steps)
     ac = sched.alphas_cumprod.to(torch.float64)
     one = torch.tensor(1.0, dtype=torch.float64)
