@@ -215,7 +215,12 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--checkpoint", default=None, help="time this checkpoint folder instead of a preset")
     be.add_argument("--backends", nargs="+", default=["torch_eager", "torch_cached", "onnxruntime"],
                     choices=BACKENDS, metavar="BACKEND", help=f"any of {' '.join(BACKENDS)}")  # fmt: skip
-    be.add_argument("--threads", type=int, default=None, help="intra-op threads (default: every core)")
+    be.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="intra-op threads (default 1: on this 2-core machine 2 measured slower, docs/benchmarks.md)",
+    )
     be.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds (default 5)")
     be.add_argument("--seconds", type=float, default=1.0, help="seconds per backend and round (default 1)")
     be.add_argument("--tokens", type=int, default=None, help="action tokens of the exported graph (default all)")

@@ -32,6 +32,7 @@ import json
 import math
 import multiprocessing
 import os
+import sys
 import zlib
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -433,6 +434,9 @@ def _run_job(job: tuple) -> tuple[int, TrialResults]:
     key = (spec, env_id)
     if key not in _WORKER_POLICIES:
         _WORKER_POLICIES[key] = make_policy(spec, env_id)
+        torch = sys.modules.get("torch")
+        if torch is not None:  # the workers share the cores: one torch thread each, not one per core each
+            torch.set_num_threads(1)
     res = run_trials(_WORKER_POLICIES[key], task, size, seed, env_id, condition, settle, measure, threads)
     return job_id, res
 
