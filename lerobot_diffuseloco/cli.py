@@ -237,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="velocity command held for the run (default 0.5 0 0)")  # fmt: skip
     ct.add_argument("--env", default="Go1Locomotion-v0", help="env id (default Go1Locomotion-v0)")
     ct.add_argument("--randomization", default="none", help="randomization preset of the env (default none)")
-    ct.add_argument("--threads", type=int, default=None, help="intra-op threads of the backend")
+    ct.add_argument("--threads", type=int, default=1, help="intra-op threads of the backend (default 1)")
     ct.add_argument("--seed", type=int, default=0)
     ct.add_argument("--json", default=None, metavar="OUT", help="write the report as JSON to this file")
     ct.set_defaults(func=_control)
