@@ -52,7 +52,8 @@ class ControllerReport:
     #: Inference latency percentiles over every completed inference.
     latency_ms: dict[str, float]
     inferences: int
-    #: Ticks whose own inference was not done in time.
+    #: Ticks without a plan of their own in time: their inference was late, or could not start
+    #: because the previous one was still running (rejected plans are counted apart).
     missed_deadlines: int
     #: Ticks that executed a later action of an older plan (a miss or a rejected plan).
     fallback_steps: int
@@ -150,6 +151,7 @@ class RealtimeController:
         try:
             for t in range(steps):
                 tick = start + t * self.period
+                rejected_now = False
                 if pending is not None and pending[1].done():
                     step_for, future = pending
                     plan, lat = future.result()
@@ -158,11 +160,12 @@ class RealtimeController:
                         ready.append((step_for, plan))
                     else:
                         counts["rejected"] += 1
+                        rejected_now = step_for == t
                     pending = None
-                elif pending is not None and pending[0] == t:
-                    counts["missed"] += 1
                 while ready and ready[0][0] <= t:  # the newest plan that starts by step t
                     latest = ready.pop(0)
+                if t > 0 and not rejected_now and (latest is None or latest[0] != t):
+                    counts["missed"] += 1  # no plan of its own for this tick: late, or never started
                 # a_t: the newest plan's action for step t, else hold.
                 if latest is not None and 0 <= t - latest[0] < len(latest[1]):
                     action = latest[1][t - latest[0]]
