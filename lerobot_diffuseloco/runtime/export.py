@@ -27,7 +27,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_diffuseloco.runtime.sampler import ACTION_KEY, GOAL_KEY, STATE_KEY, FastSampler, draw_noise
+from lerobot_diffuseloco.runtime.sampler import (
+    ACTION_KEY,
+    GOAL_KEY,
+    STATE_KEY,
+    FastSampler,
+    draw_noise,
+    min_max_span,
+)
 
 #: Largest difference allowed between the graph's actions and PyTorch's on export.
 EXPORT_TOLERANCE = 1e-4
@@ -85,7 +92,7 @@ def load_checkpoint(path: str | Path) -> LoadedPolicy:
 
 def _span(stats: dict, key: str) -> tuple[torch.Tensor, torch.Tensor]:
     lo, hi = stats[key]["min"].float(), stats[key]["max"].float()
-    return lo, torch.where(hi - lo == 0, torch.full_like(hi, 1e-8), hi - lo)  # LeRobot's MIN_MAX
+    return lo, min_max_span(lo, hi)
 
 
 def reference_plan(loaded: LoadedPolicy, state: torch.Tensor, goal: torch.Tensor,

@@ -6,8 +6,8 @@ microseconds each, for tensors of a few thousand values), so this builder writes
 per linear layer (bias included), ``LayerNormalization``, ``Gelu``, and ONNX Runtime's
 ``com.microsoft.MultiHeadAttention`` for every attention (the head split, scores, mask,
 softmax and merge in one node; the cross-attention keys and values are given per head,
-computed once per control step). About 20 nodes per layer and denoising step instead of
-the traced graph's 30-40. The graph runs on ONNX Runtime only (the contrib op); the traced
+computed once per control step). About 25 nodes per layer and denoising step instead of
+the traced graph's 40. The graph runs on ONNX Runtime only (the contrib op); the traced
 graph of ``torch.onnx.export`` (standard ops) is the portable one, for TensorRT and others.
 Inputs, outputs and metadata are the traced graph's.
 """

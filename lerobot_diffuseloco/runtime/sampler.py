@@ -30,6 +30,12 @@ from lerobot_diffuseloco.modeling_diffuseloco import DiffuseLocoModel
 STATE_KEY, GOAL_KEY, ACTION_KEY = "observation.state", "observation.environment_state", "action"
 
 
+def min_max_span(lo: Tensor, hi: Tensor) -> Tensor:
+    """``hi - lo`` with LeRobot's MIN_MAX guard (1e-8 where they are equal): x_n = 2 (x - lo) / span - 1."""
+    span = hi - lo
+    return torch.where(span == 0, torch.full_like(span, 1e-8), span)
+
+
 def scheduler_coefficients(model: DiffuseLocoModel) -> list[dict[str, float | int]]:
     """Per denoising step, the constants of the scheduler update, in execution order.
 
@@ -213,8 +219,7 @@ class FastSampler(nn.Module):
         hi = torch.as_tensor(stats[key]["max"], dtype=torch.float32).reshape(-1)
         if lo.shape != (dim,) or hi.shape != (dim,):
             raise ValueError(f"stats of {key!r} have {lo.numel()} values, the policy's feature has {dim}")
-        span = hi - lo
-        return lo, torch.where(span == 0, torch.full_like(span, 1e-8), span)  # LeRobot's MIN_MAX
+        return lo, min_max_span(lo, hi)
 
     def _c(self, name: str) -> Tensor:
         return getattr(self, name)
