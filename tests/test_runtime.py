@@ -191,6 +191,15 @@ def test_export_bad_input_is_refused_and_writes_nothing(checkpoint, tmp_path):
     with pytest.raises(ValueError, match="unknown graph 'jit'; valid: fused, traced"):
         export(checkpoint, tmp_path / "y.onnx", graph="jit")
     assert not list(tmp_path.glob("*.onnx")) and not list(tmp_path.glob(".*tmp"))
+    import shutil
+
+    other = tmp_path / "mean_std"
+    shutil.copytree(checkpoint, other)
+    config = json.loads((other / "config.json").read_text())
+    config["normalization_mapping"]["STATE"] = "MEAN_STD"
+    (other / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match="MIN_MAX normalization only"):
+        export(other, tmp_path / "z.onnx")
     plain = tmp_path / "plain.onnx"
     onnx.save(onnx.helper.make_model(onnx.helper.make_graph([], "g", [], [])), str(plain))
     with pytest.raises(ValueError, match="not a DiffuseLoco export"):

@@ -77,6 +77,9 @@ def load_checkpoint(path: str | Path) -> LoadedPolicy:
             "lerobot-train run's checkpoints/<step>/pretrained_model folder"
         )
     policy = DiffuseLocoPolicy.from_pretrained(str(path))
+    modes = {k: str(getattr(v, "value", v)) for k, v in policy.config.normalization_mapping.items()}
+    if any(m != "MIN_MAX" for m in modes.values()):
+        raise ValueError(f"the runtime implements MIN_MAX normalization only; {str(path)!r} uses {modes}")
     policy.config.device = "cpu"
     policy.to("cpu").eval()
     pre, _ = make_pre_post_processors(
