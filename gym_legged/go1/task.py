@@ -51,13 +51,14 @@ REWARD_SCALES: dict[str, float] = {
 TRACKING_SIGMA = 0.25
 
 # Observation bounds; observations are clipped into them (documented in the env).
-_JOINT_LO = np.array([c.JOINT_RANGE[j][0] for _ in c.LEGS for j in c.LEG_JOINTS]) - np.array(c.DEFAULT_POSE)
-_JOINT_HI = np.array([c.JOINT_RANGE[j][1] for _ in c.LEGS for j in c.LEG_JOINTS]) - np.array(c.DEFAULT_POSE)
+#: Joint limits relative to the default pose (rad), in joint order.
+JOINT_LO = np.array([c.JOINT_RANGE[j][0] for _ in c.LEGS for j in c.LEG_JOINTS]) - np.array(c.DEFAULT_POSE)
+JOINT_HI = np.array([c.JOINT_RANGE[j][1] for _ in c.LEGS for j in c.LEG_JOINTS]) - np.array(c.DEFAULT_POSE)
 MAX_ANG_VEL = 20.0  # rad/s
 MAX_JOINT_VEL = 60.0  # rad/s, twice the fastest joint's rated speed
-ROBOT_IO_LOW = np.concatenate([np.full(3, -MAX_ANG_VEL), np.full(3, -1.0), _JOINT_LO, np.full(12, -MAX_JOINT_VEL),
+ROBOT_IO_LOW = np.concatenate([np.full(3, -MAX_ANG_VEL), np.full(3, -1.0), JOINT_LO, np.full(12, -MAX_JOINT_VEL),
                                np.full(12, -1.0)]).astype(np.float32)  # fmt: skip
-ROBOT_IO_HIGH = np.concatenate([np.full(3, MAX_ANG_VEL), np.full(3, 1.0), _JOINT_HI, np.full(12, MAX_JOINT_VEL),
+ROBOT_IO_HIGH = np.concatenate([np.full(3, MAX_ANG_VEL), np.full(3, 1.0), JOINT_HI, np.full(12, MAX_JOINT_VEL),
                                 np.full(12, 1.0)]).astype(np.float32)  # fmt: skip
 
 

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from lerobot_diffuseloco.runtime.export import LoadedPolicy, read_metadata, reference_plan
-from lerobot_diffuseloco.runtime.sampler import FastSampler, draw_noise
+from lerobot_diffuseloco.runtime.sampler import FastSampler, sample_noise
 
 BACKENDS = ("torch_eager", "torch_cached", "onnxruntime", "onnxruntime_int8", "tensorrt")
 #: Backends that run an exported graph, and the precision and graph they export it as.
@@ -124,7 +124,9 @@ class TorchCachedBackend(_TorchBackend):
     def plan(self, state: np.ndarray, goal: np.ndarray) -> np.ndarray:
         state, goal = self._check(state, goal)
         self._threads()
-        noise = draw_noise(self.loaded.model, state.shape[0], self.sampler.tokens, generator=self.generator)
+        c = self.sampler.config  # the sampler's noise count: no scheduler work per control step
+        noise = sample_noise(self.sampler.n_noise, state.shape[0], c.horizon, self.action_dim, self.sampler.tokens,
+                             self.generator)  # fmt: skip
         with torch.no_grad():
             return self.sampler(torch.from_numpy(state), torch.from_numpy(goal), noise).numpy()
 
@@ -166,17 +168,12 @@ class OnnxRuntimeBackend(Backend):
     def seed(self, seed: int) -> None:
         self.generator = torch.Generator().manual_seed(int(seed))
 
-    def _noise(self, batch: int) -> np.ndarray:
-        # Drawn as the policy draws it (full horizon, in the scheduler's order), then cut.
-        shape = (batch, self.horizon, self.action_dim)
-        draws = [torch.randn(shape, generator=self.generator) for _ in range(self.n_noise)]
-        return torch.stack(draws)[:, :, : self.tokens].numpy()
-
     def plan(self, state: np.ndarray, goal: np.ndarray) -> np.ndarray:
         state, goal = self._check(state, goal)
         feed = {"state": state, "goal": goal}
         if self.n_noise:
-            feed["noise"] = self._noise(state.shape[0])
+            feed["noise"] = sample_noise(self.n_noise, state.shape[0], self.horizon, self.action_dim, self.tokens,
+                                         self.generator).numpy()  # fmt: skip
         return self.session.run(None, feed)[0]
 
 

@@ -33,12 +33,11 @@ from lerobot_diffuseloco.runtime.backends import Backend
 
 def go1_action_limits() -> tuple[np.ndarray, np.ndarray]:
     """The Go1's joint limits in action units (``q* = q_default + 0.5 a``), within the action space [-1, 1]."""
-    from gym_legged.go1 import constants as c
+    from gym_legged.go1.constants import ACTION_SCALE
+    from gym_legged.go1.task import JOINT_HI, JOINT_LO
 
-    lo = np.array([c.JOINT_RANGE[j][0] for _ in c.LEGS for j in c.LEG_JOINTS]) - np.array(c.DEFAULT_POSE)
-    hi = np.array([c.JOINT_RANGE[j][1] for _ in c.LEGS for j in c.LEG_JOINTS]) - np.array(c.DEFAULT_POSE)
-    scale = c.ACTION_SCALE
-    return (np.maximum(lo / scale, -1.0).astype(np.float32), np.minimum(hi / scale, 1.0).astype(np.float32))
+    return (np.maximum(JOINT_LO / ACTION_SCALE, -1.0).astype(np.float32),
+            np.minimum(JOINT_HI / ACTION_SCALE, 1.0).astype(np.float32))  # fmt: skip
 
 
 @dataclass

@@ -98,16 +98,24 @@ def noise_steps(model: DiffuseLocoModel) -> int:
     return 1 + sum(1 for s in scheduler_coefficients(model) if s["sigma"] > 0)
 
 
+def sample_noise(n: int, batch: int, horizon: int, action_dim: int, tokens: int | None = None,
+                 generator: torch.Generator | None = None) -> Tensor:  # fmt: skip
+    """``n`` noise draws ``(n, B, tokens, D_a)``, each drawn over the full horizon (as the
+    policy draws it) and then cut to the first ``tokens``."""
+    tokens = tokens or horizon
+    if n == 0:
+        return torch.zeros((0, batch, tokens, action_dim))
+    return torch.stack([torch.randn((batch, horizon, action_dim), generator=generator) for _ in range(n)])[
+        :, :, :tokens
+    ]
+
+
 def draw_noise(model: DiffuseLocoModel, batch: int, tokens: int | None = None,
                generator: torch.Generator | None = None) -> Tensor:  # fmt: skip
     """The noise ``(noise_steps, B, tokens, D_a)`` of one sample, drawn in the order and
     shapes ``conditional_sample`` draws it (with a generator seeded alike, the same values)."""
     config = model.config
-    full = (batch, config.horizon, config.action_feature.shape[0])
-    draws = [torch.randn(full, generator=generator) for _ in range(noise_steps(model))]
-    if not draws:
-        return torch.zeros((0, batch, tokens or config.horizon, full[2]))
-    return torch.stack(draws)[:, :, : tokens or config.horizon]
+    return sample_noise(noise_steps(model), batch, config.horizon, config.action_feature.shape[0], tokens, generator)
 
 
 class FastSampler(nn.Module):
@@ -142,7 +150,7 @@ class FastSampler(nn.Module):
             )
         self.first = j0
         self.steps = [] if config.objective == "bc" else scheduler_coefficients(model)
-        self.n_noise = noise_steps(model)
+        self.n_noise = 1 + sum(1 for st in self.steps if st["sigma"] > 0) if self.steps else 0  # noise_steps
         d, self.heads = config.d_model, config.n_heads
         self.head_dim = dh = d // self.heads
         self.d = d
