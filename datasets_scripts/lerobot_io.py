@@ -162,7 +162,7 @@ def read_description(root: Path) -> dict[str, Any] | None:
 
 
 def expert_description(skills: Sequence[str]) -> dict[str, Any]:
-    """Each expert's class, gait parameters and command range (as collected)."""
+    """Each expert's class, gait parameters, residual (file digest) and command range (as collected)."""
     from gym_legged.go1.experts import make_expert
 
     out = {}
@@ -177,6 +177,9 @@ def expert_description(skills: Sequence[str]) -> dict[str, Any]:
             },  # fmt: skip
             "params": dataclasses.asdict(e.params),
         }
+        residual = getattr(e, "residual", None)
+        if residual is not None:
+            out[s]["residual"] = {"sha256": residual.digest, "steps": residual.meta.get("steps")}
     return json.loads(json.dumps(out))  # JSON types (lists, not tuples), as stored in the manifest
 
 

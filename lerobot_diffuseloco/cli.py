@@ -58,6 +58,17 @@ def _train_experts(args: argparse.Namespace) -> int:
 
     for skill in args.skills:
         check_skill(skill)
+    if args.method == "residual":
+        from gym_legged.go1 import residual_train
+
+        for skill in args.skills:
+            result = residual_train.train(skill, Path(args.work_dir), out_dir=Path(args.residual_dir), steps=args.steps,
+                                    num_envs=args.robots_rl, seed=args.seed, randomization=args.randomization,
+                                    threads=args.threads, device=args.device,
+                                    push_interval=args.push_interval)  # fmt: skip
+            print(f"{skill}: {result['steps']:,} env steps, {result['seconds_this_run']:.0f} s this run -> "
+                  f"{result['out']}")  # fmt: skip
+        return 0
     for skill in args.skills:
         result = tune.train(skill, Path(args.out), iterations=args.iterations, population=args.population,
                             elites=args.elites, robots=args.robots, seed=args.seed)  # fmt: skip
@@ -148,19 +159,36 @@ def build_parser() -> argparse.ArgumentParser:
                       "real-time control run)")  # fmt: skip
     demo.set_defaults(func=_demo)
 
-    from gym_legged.go1.experts import TRAINED_PARAMS
+    from gym_legged.go1.experts import RESIDUAL_DIR, TRAINED_PARAMS
     from gym_legged.go1.skills import SKILLS
 
-    tr = sub.add_parser("train-experts", help="train the gait experts' parameters (CEM in simulation; resumable)")
+    tr = sub.add_parser(
+        "train-experts",
+        help="train the experts: PPO residuals on the gait experts (default) or the gait parameters (CEM); resumable",
+    )
     tr.add_argument(
         "--skills", nargs="+", default=list(SKILLS), metavar="SKILL", help=f"default all: {' '.join(SKILLS)}"
     )
-    tr.add_argument("--out", default=str(TRAINED_PARAMS), help="trained parameters JSON (default: the shipped file)")
-    tr.add_argument("--iterations", type=int, default=12, help="CEM iterations (more extend a finished search)")
-    tr.add_argument("--population", type=int, default=10, help="candidates per iteration")
-    tr.add_argument("--elites", type=int, default=3, help="candidates the next Gaussian is fitted to")
-    tr.add_argument("--robots", type=int, default=24, help="robots (dynamics draws) per candidate")
+    tr.add_argument("--out", default=str(TRAINED_PARAMS), help="gait: parameters JSON (default: the shipped file)")
+    tr.add_argument("--iterations", type=int, default=12, help="gait: CEM iterations (more extend a finished search)")
+    tr.add_argument("--population", type=int, default=10, help="gait: candidates per iteration")
+    tr.add_argument("--elites", type=int, default=3, help="gait: candidates the next Gaussian is fitted to")
+    tr.add_argument("--robots", type=int, default=24, help="gait: robots (dynamics draws) per candidate")
     tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--method", choices=("residual", "gait"), default="residual",
+                    help="residual (default): PPO residuals on top of the gait experts, shipped in "
+                    "gym_legged/go1/residuals; gait: the CEM search of the gait parameters themselves")  # fmt: skip
+    tr.add_argument("--steps", type=int, default=3_000_000, help="residual: PPO env steps per skill "
+                    "(more extend a finished run)")  # fmt: skip
+    tr.add_argument("--robots-rl", type=int, default=128, help="residual: robots stepped together")
+    tr.add_argument("--randomization", default="shifted", help="residual: dynamics preset of the training robots")
+    tr.add_argument("--threads", type=int, default=None, help="residual: physics threads (default: all cores)")
+    tr.add_argument("--push-interval", type=float, default=2.0, help="residual: seconds between pushes of the "
+                    "training robots (the evaluation's shifted condition: 5)")  # fmt: skip
+    tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
+    tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
+    tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "
+                    "(default: the shipped folder)")  # fmt: skip
     tr.set_defaults(func=_train_experts)
 
     from lerobot_diffuseloco.evaluation import CONDITIONS, DEFAULT_ENV, DEFAULT_TRIALS, POLICY_SPECS, TASKS

@@ -67,3 +67,15 @@ def test_lerobot_discovers_the_distribution():
     names = {d.metadata["Name"] for d in importlib.metadata.distributions()}
     assert "lerobot_policy_diffuseloco" in names
     importlib.import_module("lerobot_policy_diffuseloco")
+
+
+def test_train_experts_trains_a_residual_and_resumes(tmp_path, capsys):
+    args = ["train-experts", "--skills", "trot", "--steps", "128", "--robots-rl", "4", "--threads", "1",
+            "--work-dir", str(tmp_path / "work"), "--residual-dir", str(tmp_path / "out")]  # fmt: skip
+    assert main(args) == 0
+    assert "trot: 128 env steps" in capsys.readouterr().out
+    assert (tmp_path / "out" / "trot.npz").exists() and (tmp_path / "work" / "trot" / "model.zip").exists()
+    assert main(args) == 0  # a finished run only exports again
+    assert "trot: 128 env steps, 0 s this run" in capsys.readouterr().out
+    assert main(["train-experts", "--skills", "gallop"]) == 2
+    assert "unknown skill 'gallop'; valid skills" in capsys.readouterr().err

@@ -303,7 +303,7 @@ def test_push_to_hub_uploads_the_dataset_and_its_card(run, monkeypatch, capsys):
     assert "3,000 (state, action, goal) pairs" in card
     assert "diffuseloco collect --out" in card and "--steps 3000" in card and "--seed 7" in card
     for skill in SKILLS:
-        assert f"| {skill} | `gym_legged.go1.experts.GaitExpert` |" in card
+        assert f"| {skill} | `gym_legged.go1.residual.ResidualExpert` |" in card
     assert "| `friction_range` | 0.25 – 1.75 |" in card and "| `added_mass_range` | -0.5 – 0.5 |" in card
     assert "arxiv.org/abs/2404.19264" in card and "LeRobot" in card
 

@@ -236,6 +236,9 @@ class GaitExpert(LocomotionPolicy):
 
 #: The trained parameters that ship with the package (written by ``diffuseloco train-experts``).
 TRAINED_PARAMS = Path(__file__).with_name("expert_params.json")
+#: The trained residuals that ship with the package, one ``<skill>.npz`` each (written by
+#: ``diffuseloco train-experts``; see :mod:`gym_legged.go1.residual`).
+RESIDUAL_DIR = Path(__file__).with_name("residuals")
 
 
 def trained_params(skill: str, path: Path = TRAINED_PARAMS) -> GaitParams:
@@ -249,6 +252,18 @@ def trained_params(skill: str, path: Path = TRAINED_PARAMS) -> GaitParams:
     return dataclasses.replace(base, **entry["params"])
 
 
-def make_expert(skill: str) -> GaitExpert:
-    """The shipped expert for ``skill`` (one of :data:`SKILLS`), with its trained parameters."""
-    return GaitExpert(skill, trained_params(skill))
+def make_expert(skill: str, residual: bool = True) -> LocomotionPolicy:
+    """The shipped expert for ``skill`` (one of :data:`SKILLS`).
+
+    The gait expert with its trained parameters, plus its trained RL residual when one
+    ships (``RESIDUAL_DIR/<skill>.npz``) and ``residual`` is true; ``residual=False`` gives
+    the bare gait generator.
+    """
+    gait = GaitExpert(skill, trained_params(skill))
+    if residual:
+        from gym_legged.go1.residual import ResidualExpert, ResidualMLP, residual_path
+
+        path = residual_path(skill)
+        if path.exists():
+            return ResidualExpert(skill, ResidualMLP.load(path), gait)
+    return gait

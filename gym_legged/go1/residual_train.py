@@ -1,0 +1,249 @@
+"""Training the residual experts (:mod:`gym_legged.go1.residual`): PPO from stable-baselines3.
+
+:class:`ResidualTrainEnv` is an SB3 ``VecEnv`` over the native Go1 vector env: N robots
+under one skill's gait expert, whose action is the residual. :func:`train` runs PPO on it
+with checkpoints (resumable) and writes the shipped ``.npz``.
+
+    .venv/bin/diffuseloco train-experts --skills trot pace turn_left turn_right
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert, trained_params
+from gym_legged.go1.residual import FEATURES, RESIDUAL_SCALE, ResidualMLP, features, residual_path, schedule
+from gym_legged.go1.skills import SKILL_COMMAND_RANGES, check_skill
+
+__all__ = ["ResidualTrainEnv", "reward", "train"]
+
+
+def reward(skill: str, command: np.ndarray, info: dict, stance: np.ndarray, residual: np.ndarray,
+           last_residual: np.ndarray, fell: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Per-robot reward of one control step (see the module docstring)."""
+    v, w = info["base_lin_vel"], info["base_ang_vel"]
+    if skill.startswith("turn"):
+        c, y = command[:, 2], w[:, 2]
+        off = (v[:, 0] - command[:, 0]) ** 2 / 0.01 + (v[:, 1] - command[:, 1]) ** 2 / 0.01
+    else:
+        c, y = command[:, 0], v[:, 0]
+        off = (v[:, 1] - command[:, 1]) ** 2 / 0.01 + (w[:, 2] - command[:, 2]) ** 2 / 0.04
+    rel = np.abs(c - y) / np.maximum(np.abs(c), 1e-3)
+    r = np.exp(-((rel / 0.25) ** 2)) + 0.5 * np.exp(-((rel / 0.75) ** 2)) + 0.5 * np.exp(-off)
+    r += 0.3 * (info["foot_contacts"] == stance).mean(1)
+    r -= 0.05 * (w[:, :2] ** 2).sum(1)
+    r -= 0.02 * (residual**2).sum(1) + 0.05 * ((residual - last_residual) ** 2).sum(1)
+    return (r - 10.0 * fell).astype(np.float32)
+
+
+#: The per-robot arrays of a GaitExpert's state (each with the robots along the first axis).
+_EXPERT_STATE = ("phase", "v_est", "wz_est", "speed_err", "prev_feet", "prev_stance", "prev_mid_stance",
+                 "swing_start")  # fmt: skip
+
+
+class ResidualTrainEnv(VecEnv):
+    """SB3 ``VecEnv``: N Go1 robots under one skill's gait expert; the action is the residual.
+
+    Episodes last ``episode_s`` seconds; commands are drawn from the skill's range and
+    redrawn every ``command_interval`` seconds (uniform; the dataset's 1-4 s). A robot that
+    falls or times out is reset on the spot (SB3's convention: the returned observation is
+    the new episode's, the last one is in ``info["terminal_observation"]``). Pushes (of the
+    preset's strength) come every ``push_interval`` seconds (``None``: the preset's), by
+    default more often than in the evaluation (5 s), so that recovering from one is a
+    frequent lesson, not a rare one.
+    """
+
+    def __init__(self, skill: str, num_envs: int = 128, randomization: str = "shifted", episode_s: float = 10.0,
+                 seed: int = 0, num_threads: int | None = None, command_interval: tuple[float, float] = (1.0, 4.0),
+                 push_interval: float | None = 2.0) -> None:  # fmt: skip
+        import gymnasium as gym
+        from gymnasium import spaces
+
+        import gym_legged  # noqa: F401
+
+        self.skill = check_skill(skill)
+        vx, vy, wz = SKILL_COMMAND_RANGES[skill]
+        self.steps = round(episode_s / 0.02)
+        self.env = gym.make_vec("Go1Locomotion-v0", num_envs=num_envs, num_threads=num_threads,
+                                randomization=randomization, vx_range=vx, vy_range=vy, wz_range=wz,
+                                command_resample_interval=command_interval, max_episode_steps=self.steps,
+                                push_interval=push_interval)  # fmt: skip
+        self.expert = GaitExpert(skill, trained_params(skill))
+        obs_space = spaces.Box(-np.inf, np.inf, shape=(FEATURES,), dtype=np.float32)
+        act_space = spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
+        self.render_mode = None
+        super().__init__(num_envs, obs_space, act_space)
+        self.seed_base = seed
+        self._actions = np.zeros((num_envs, 12), dtype=np.float32)
+        self._last_res = np.zeros((num_envs, 12), dtype=np.float32)
+        self._obs = None
+        self._feat = None
+        self._base = None
+        self.episode_returns = np.zeros(num_envs)
+        self.completed: list[dict[str, float]] = []
+
+    def _refresh(self, obs) -> np.ndarray:
+        self._obs = obs
+        self._base = self.expert.act(obs)
+        self._feat = features(self.expert, obs, self._base)
+        return self._feat
+
+    def reset(self):
+        obs, _ = self.env.reset(seed=self.seed_base)
+        self.seed_base += 1
+        self.expert.reset(self.num_envs)
+        self._last_res[:] = 0.0
+        return self._refresh(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.clip(np.asarray(actions, dtype=np.float32), -1.0, 1.0)
+
+    def step_wait(self):
+        res = self._actions
+        stance = schedule(self.expert)  # the clock of the step these actions belong to
+        command = self._obs["goal"].astype(np.float64)
+        action = np.clip(self._base + RESIDUAL_SCALE * res, -1.0, 1.0)
+        obs, _, term, trunc, info = self.env.step(action)
+        rew = reward(self.skill, command, info, stance, res, self._last_res, term)
+        self._last_res = res.copy()
+        done = term | trunc
+        self.episode_returns += rew
+        feat = self._refresh(obs)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if done.any():
+            idx = np.flatnonzero(done)
+            for i in idx:
+                infos[i]["terminal_observation"] = feat[i].copy()
+                infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+                self.completed.append({"return": float(self.episode_returns[i]), "fell": bool(term[i])})
+            self.episode_returns[idx] = 0.0
+            self._last_res[idx] = 0.0
+            # Reset the finished robots on the spot; the expert's clock for the others must
+            # not advance twice, so their state is put back after the second act().
+            fresh, _ = self.env.reset(options={"reset_mask": done})
+            merged = {k: np.where(done[:, None], fresh[k], obs[k]) for k in obs}
+            keep = {k: getattr(self.expert, k).copy() for k in _EXPERT_STATE}
+            base = self._base.copy()
+            self.expert.reset_envs(idx)
+            fresh_base = self.expert.act(merged)
+            for k, v in keep.items():
+                arr = getattr(self.expert, k)
+                arr[~done] = v[~done]
+            base[idx] = fresh_base[idx]
+            self._obs, self._base = merged, base
+            feat = self._feat = features(self.expert, merged, base)
+        return feat, rew, done, infos
+
+    def close(self) -> None:
+        self.env.close()
+
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self, attr_name)] * len(self._indices(indices))
+
+    def set_attr(self, attr_name, value, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        return [getattr(self, method_name)(*args, **kwargs)] * len(self._indices(indices))
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False] * len(self._indices(indices))
+
+    def _indices(self, indices):
+        if indices is None:
+            return range(self.num_envs)
+        return [indices] if isinstance(indices, int) else indices
+
+
+def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int = 4_000_000, num_envs: int = 128,
+          seed: int = 0, randomization: str = "shifted", threads: int | None = None,
+          checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0) -> dict:  # fmt: skip
+    """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
+
+    Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
+    ``checkpoint_every`` env steps; a run started again with the same ``work_dir``
+    resumes from the last one, and a larger ``steps`` extends a finished run. Larger scale
+    is a matter of arguments: more robots per step (``num_envs``), physics ``threads`` (all
+    cores by default), and ``device="cuda"`` for PPO's network updates.
+    """
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+    from tqdm import tqdm
+
+    check_skill(skill)
+    if steps < 1 or num_envs < 1:
+        raise ValueError(f"steps and num_envs must be positive, got {steps=} {num_envs=}")
+    torch.set_num_threads(threads or 1)
+    ckpt = Path(work_dir) / skill
+    ckpt.mkdir(parents=True, exist_ok=True)
+    model_file, norm_file, log_file = ckpt / "model.zip", ckpt / "vecnormalize.pkl", ckpt / "log.jsonl"
+    env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
+                           push_interval=push_interval)  # fmt: skip
+    if model_file.exists() and norm_file.exists():
+        venv = VecNormalize.load(str(norm_file), env)
+        venv.training = True
+        model = PPO.load(str(model_file), env=venv, device=device)
+        done_steps = model.num_timesteps
+        env.seed_base = seed + done_steps  # a resumed run draws new robots, not the first run's again
+    else:
+        venv = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=0.98)
+        model = PPO("MlpPolicy", venv, n_steps=32, batch_size=min(1024, 32 * num_envs), n_epochs=5,
+                    learning_rate=3e-4, gamma=0.98, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
+                    max_grad_norm=1.0, seed=seed, device=device,
+                    policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
+                                   "activation_fn": torch.nn.Tanh})  # fmt: skip
+        done_steps = 0
+    remaining = steps - done_steps
+    start = time.perf_counter()
+
+    def save() -> None:
+        for f, writer in ((model_file, model.save), (norm_file, venv.save)):
+            tmp = f.with_name(f.stem + ".tmp" + f.suffix)
+            writer(str(tmp))
+            tmp.replace(f)
+
+    class Progress(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.bar = tqdm(total=steps, initial=done_steps, desc=f"residual {skill}", unit="step", unit_scale=True)
+            self.last_ckpt = done_steps
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            self.bar.update(self.model.num_timesteps - self.bar.n)
+            recent = env.completed[-256:]
+            if recent:
+                fell = float(np.mean([e["fell"] for e in recent]))
+                ret = float(np.mean([e["return"] for e in recent]))
+                self.bar.set_postfix(ret=f"{ret:.0f}", fell=f"{fell:.2f}")
+                if self.model.num_timesteps - self.last_ckpt >= checkpoint_every:
+                    with log_file.open("a") as f:
+                        f.write(json.dumps({"steps": int(self.model.num_timesteps), "return": ret, "fell": fell,
+                                            "wall_s": time.perf_counter() - start}) + "\n")  # fmt: skip
+            if self.model.num_timesteps - self.last_ckpt >= checkpoint_every:
+                save()
+                self.last_ckpt = self.model.num_timesteps
+
+    if remaining > 0:
+        cb = Progress()
+        model.learn(remaining, callback=cb, reset_num_timesteps=False)
+        cb.bar.close()
+        save()
+    seconds = time.perf_counter() - start
+    meta = {"skill": skill, "steps": int(model.num_timesteps), "num_envs": num_envs, "randomization": randomization,
+            "seed": seed, "residual_scale": RESIDUAL_SCALE, "push_interval": push_interval,
+            "gait_params": dataclasses.asdict(env.expert.params)}  # fmt: skip
+    path = ResidualMLP.from_sb3(model, venv, meta).save(residual_path(skill, out_dir))
+    env.close()
+    return {"skill": skill, "steps": int(model.num_timesteps), "seconds_this_run": seconds, "out": str(path)}

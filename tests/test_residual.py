@@ -1,0 +1,136 @@
+"""The RL residual experts: the numpy residual, its training env and the PPO training run."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert, make_expert
+from gym_legged.go1.residual import FEATURES, ResidualExpert, ResidualMLP, features
+from gym_legged.go1.skills import SKILLS
+
+
+def _tiny_mlp(meta=None, seed=0):
+    rng = np.random.default_rng(seed)
+    w = [rng.normal(size=(16, FEATURES)) * 0.1, rng.normal(size=(12, 16)) * 0.1]
+    b = [rng.normal(size=16) * 0.1, rng.normal(size=12) * 0.1]
+    return ResidualMLP(w, b, rng.normal(size=FEATURES), rng.uniform(0.5, 2.0, FEATURES), 10.0, meta)
+
+
+def _obs(n=3):
+    obs = {"robot_io": np.zeros((n, 42), dtype=np.float32), "goal": np.tile([0.5, 0, 0], (n, 1)).astype(np.float32)}
+    obs["robot_io"][:, 5] = -1.0
+    return obs
+
+
+@pytest.mark.parametrize("skill", SKILLS)
+def test_every_skill_ships_a_residual_and_make_expert_uses_it(skill):
+    assert (RESIDUAL_DIR / f"{skill}.npz").exists()
+    expert = make_expert(skill)
+    assert isinstance(expert, ResidualExpert) and expert.name == f"expert:{skill}"
+    assert expert.residual.meta["skill"] == skill and expert.residual.meta["steps"] > 0
+    assert isinstance(make_expert(skill, residual=False), GaitExpert)
+
+
+def test_residual_round_trips_and_adds_a_bounded_correction(tmp_path):
+    mlp = _tiny_mlp({"skill": "trot"})
+    loaded = ResidualMLP.load(mlp.save(tmp_path / "r.npz"))
+    assert mlp.digest is None and len(loaded.digest) == 64
+    x = np.random.default_rng(1).normal(size=(5, FEATURES)).astype(np.float32)
+    np.testing.assert_allclose(loaded(x), mlp(x), atol=1e-6)
+    assert loaded.meta == {"skill": "trot"}
+    assert np.all(np.abs(mlp(x * 100)) <= 1.0)
+    # The expert's action is the gait's plus at most RESIDUAL_SCALE.
+    policy, gait = ResidualExpert("trot", mlp), GaitExpert("trot", make_expert("trot", residual=False).params)
+    policy.reset(3)
+    gait.reset(3)
+    for _ in range(5):
+        a, base = policy.act(_obs()), gait.act(_obs())
+        assert a.shape == (3, 12) and a.dtype == np.float32
+        assert 0 < np.abs(a - base).max() <= 0.3 + 1e-6
+
+
+def test_residual_of_other_gait_parameters_or_shape_is_refused(tmp_path):
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="is not a readable residual .*; retrain it with diffuseloco train-experts"):
+        ResidualMLP.load(tmp_path / "bad.npz")
+    gait = make_expert("trot", residual=False).params
+    other = dataclasses.replace(gait, period=gait.period + 0.05)
+    with pytest.raises(ValueError, match=r"trained on other gait parameters \(differing: \['period'\]\); retrain"):
+        ResidualExpert("trot", _tiny_mlp({"gait_params": dataclasses.asdict(other)}))
+    with pytest.raises(ValueError, match="residual_scale 0.5"):
+        ResidualExpert("trot", _tiny_mlp({"residual_scale": 0.5}))
+    with pytest.raises(ValueError, match=f"input 10 \\(expected {FEATURES}\\)"):
+        ResidualMLP([np.zeros((12, 10))], [np.zeros(12)], np.zeros(10), np.ones(10), 10.0)
+
+
+def test_reward_ranks_tracking_above_standing_and_punishes_falls():
+    from gym_legged.go1.residual_train import reward
+
+    cmd = np.array([[0.5, 0.0, 0.0]] * 3)
+    stance = np.array([[True, False, False, True]] * 3)
+    info = {
+        "base_lin_vel": np.array([[0.5, 0, 0], [0.0, 0, 0], [0.5, 0, 0]]),
+        "base_ang_vel": np.zeros((3, 3)),
+        "foot_contacts": np.array([[True, False, False, True], [True, False, False, True], [False, True, True, False]]),
+    }
+    zero = np.zeros((3, 12))
+    r = reward("trot", cmd, info, stance, zero, zero, np.zeros(3, dtype=bool))
+    assert r[0] > r[2] > r[1]  # tracking with the clock's contacts > tracking against them > standing
+    fell = reward("trot", cmd, info, stance, zero, zero, np.array([True, False, False]))
+    assert fell[0] < r[1] - 5.0
+
+
+def test_train_env_resets_finished_robots_without_advancing_the_others():
+    from gym_legged.go1.residual_train import ResidualTrainEnv
+
+    env = ResidualTrainEnv("trot", num_envs=3, episode_s=0.1, num_threads=1)  # 5-step episodes
+    x = env.reset()
+    assert x.shape == (3, FEATURES)
+    step = env.expert.dt / env.expert.params.period
+    for _ in range(2):
+        env.step(np.zeros((3, 12), dtype=np.float32))
+    # Restart robot 0 by hand: its episode now ends two steps after the others'.
+    fresh, _ = env.env.reset(options={"reset_mask": np.array([True, False, False])})
+    env.expert.reset_envs(np.array([0]))
+    for _ in range(3):
+        before = env.expert.phase.copy()
+        x, rew, done, infos = env.step(np.zeros((3, 12), dtype=np.float32))
+    assert done.tolist() == [False, True, True]
+    np.testing.assert_allclose(env.expert.phase[0], (before[0] + step) % 1.0)  # one clock step, not two
+    np.testing.assert_allclose(env.expert.phase[1:], step)  # fresh episodes, one act() in
+    for i in (1, 2):
+        assert infos[i]["TimeLimit.truncated"] and infos[i]["terminal_observation"].shape == (FEATURES,)
+    assert "terminal_observation" not in infos[0]
+    np.testing.assert_allclose(x, features(env.expert, env._obs, env._base))
+    assert np.isfinite(rew).all() and len(env.completed) == 2
+    env.close()
+
+
+def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from gym_legged.go1.residual_train import ResidualTrainEnv, train
+
+    work, out = tmp_path / "work", tmp_path / "out"
+    first = train("turn_left", work, out_dir=out, steps=256, num_envs=4, threads=1, checkpoint_every=128)
+    assert first["steps"] == 256 and (work / "turn_left" / "model.zip").exists()
+    second = train("turn_left", work, out_dir=out, steps=512, num_envs=4, threads=1, checkpoint_every=128)
+    assert second["steps"] == 512  # resumed from 256, not restarted
+    mlp = ResidualMLP.load(out / "turn_left.npz")
+    assert mlp.meta["steps"] == 512 and mlp.meta["gait_params"]["period"] > 0
+    # The numpy actor is SB3's deterministic policy on the normalized features.
+    env = ResidualTrainEnv("turn_left", num_envs=4, num_threads=1)
+    venv = VecNormalize.load(str(work / "turn_left" / "vecnormalize.pkl"), env)
+    model = PPO.load(str(work / "turn_left" / "model.zip"), device="cpu")
+    x = env.reset()
+    expected, _ = model.predict(venv.normalize_obs(x), deterministic=True)
+    np.testing.assert_allclose(mlp(x), np.clip(expected, -1, 1), atol=1e-5)
+    env.close()
+    with pytest.raises(ValueError, match="steps and num_envs must be positive"):
+        train("turn_left", work, out_dir=out, steps=0)
+    with pytest.raises(ValueError, match="unknown skill 'gallop'"):
+        train("gallop", work, out_dir=out)
