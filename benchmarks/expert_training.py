@@ -1,0 +1,95 @@
+"""Throughput of the residual experts' training (env steps/s) on this machine.
+
+Three figures, each the median over ``--rounds`` blocks timed back to back, interleaved:
+
+- env: the native vector env alone (``--robots`` robots, zero actions; the physics);
+- env+expert: :class:`~gym_legged.go1.residual_train.ResidualTrainEnv` stepped with zero
+  residuals (physics, the gait expert in numpy, the features and the reward);
+- ppo: stable-baselines3 PPO learning on that env with the shipped recipe (rollouts of 32
+  steps, 5 epochs of minibatches of 1024; what ``diffuseloco train-experts`` runs).
+
+    .venv/bin/python benchmarks/expert_training.py --json expert_training.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import gym_legged  # noqa: F401
+from gym_legged.go1.residual_train import ResidualTrainEnv
+
+
+def env_only(robots: int, steps: int) -> float:
+    envs = gym.make_vec("Go1Locomotion-v0", num_envs=robots, randomization="shifted", max_episode_steps=500)
+    envs.reset(seed=0)
+    zero = np.zeros((robots, 12), dtype=np.float32)
+    envs.step(zero)
+    t = time.perf_counter()
+    for _ in range(steps):
+        envs.step(zero)
+    dt = time.perf_counter() - t
+    envs.close()
+    return robots * steps / dt
+
+
+def env_expert(robots: int, steps: int) -> float:
+    env = ResidualTrainEnv("trot", num_envs=robots)
+    env.reset()
+    zero = np.zeros((robots, 12), dtype=np.float32)
+    env.step(zero)
+    t = time.perf_counter()
+    for _ in range(steps):
+        env.step(zero)
+    dt = time.perf_counter() - t
+    env.close()
+    return robots * steps / dt
+
+
+def ppo(robots: int, steps: int) -> float:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = VecNormalize(ResidualTrainEnv("trot", num_envs=robots), gamma=0.98)
+    model = PPO("MlpPolicy", env, n_steps=32, batch_size=min(1024, 32 * robots), n_epochs=5, gamma=0.98,
+                policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
+                               "activation_fn": torch.nn.Tanh}, device="cpu", seed=0)  # fmt: skip
+    model.learn(32 * robots)  # warm-up: one rollout and one update
+    t = time.perf_counter()
+    model.learn(steps * robots, reset_num_timesteps=False)
+    dt = time.perf_counter() - t
+    env.close()
+    return (model.num_timesteps - 32 * robots) / dt
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--robots", type=int, default=128)
+    ap.add_argument("--steps", type=int, default=160, help="control steps per block (a multiple of 32)")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    runs = {"env": [], "env+expert": [], "ppo": []}
+    for _ in range(args.rounds):
+        runs["env"].append(env_only(args.robots, args.steps))
+        runs["env+expert"].append(env_expert(args.robots, args.steps))
+        runs["ppo"].append(ppo(args.robots, args.steps))
+    result = {k: statistics.median(v) for k, v in runs.items()}
+    out = {"robots": args.robots, "steps": args.steps, "rounds": args.rounds, "env_steps_per_s": result,
+           "ppo_over_env": result["ppo"] / result["env"], "runs": runs}  # fmt: skip
+    for k, v in result.items():
+        print(f"{k:12s} {v:8.0f} env steps/s  ({v / result['env']:.2f} x env)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
