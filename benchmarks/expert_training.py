@@ -26,30 +26,30 @@ import gym_legged  # noqa: F401
 from gym_legged.go1.residual_train import ResidualTrainEnv
 
 
+def _timed(step, robots: int, steps: int) -> float:
+    """Env steps/s of ``steps`` calls of ``step(zero_actions)`` after one warm-up call."""
+    zero = np.zeros((robots, 12), dtype=np.float32)
+    step(zero)
+    t = time.perf_counter()
+    for _ in range(steps):
+        step(zero)
+    return robots * steps / (time.perf_counter() - t)
+
+
 def env_only(robots: int, steps: int) -> float:
     envs = gym.make_vec("Go1Locomotion-v0", num_envs=robots, randomization="shifted", max_episode_steps=500)
     envs.reset(seed=0)
-    zero = np.zeros((robots, 12), dtype=np.float32)
-    envs.step(zero)
-    t = time.perf_counter()
-    for _ in range(steps):
-        envs.step(zero)
-    dt = time.perf_counter() - t
+    rate = _timed(envs.step, robots, steps)
     envs.close()
-    return robots * steps / dt
+    return rate
 
 
 def env_expert(robots: int, steps: int) -> float:
     env = ResidualTrainEnv("trot", num_envs=robots)
     env.reset()
-    zero = np.zeros((robots, 12), dtype=np.float32)
-    env.step(zero)
-    t = time.perf_counter()
-    for _ in range(steps):
-        env.step(zero)
-    dt = time.perf_counter() - t
+    rate = _timed(env.step, robots, steps)
     env.close()
-    return robots * steps / dt
+    return rate
 
 
 def ppo(robots: int, steps: int) -> float:
