@@ -143,6 +143,10 @@ class GaitExpert(LocomotionPolicy):
         if self.prev_feet is not None:
             self.prev_feet[idx] = self.nominal
 
+    def leg_phase(self) -> np.ndarray:
+        """(N, 4) each leg's phase in its cycle, in [0, 1): stance while below ``duty``."""
+        return (self.phase[:, None] + np.asarray(self.params.offsets)) % 1.0
+
     # ------------------------------------------------------------------ control
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         p = self.params
@@ -176,7 +180,7 @@ class GaitExpert(LocomotionPolicy):
 
         # The clock.
         self.phase = (self.phase + self.dt / p.period) % 1.0
-        leg_phase = (self.phase[:, None] + np.array(p.offsets)) % 1.0
+        leg_phase = self.leg_phase()
         in_stance = leg_phase < p.duty
         t_stance = p.duty * p.period
 

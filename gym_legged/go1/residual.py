@@ -56,8 +56,7 @@ FEATURES = 42 + 3 + 8 + 12 + 3
 
 def features(expert: GaitExpert, obs: dict[str, np.ndarray], base_action: np.ndarray) -> np.ndarray:
     """The residual policy's input (N, FEATURES) after ``expert.act(obs)`` returned ``base_action``."""
-    p = expert.params
-    phase = 2.0 * np.pi * ((expert.phase[:, None] + np.asarray(p.offsets)) % 1.0)
+    phase = 2.0 * np.pi * expert.leg_phase()
     return np.concatenate(
         [
             np.asarray(obs["robot_io"], dtype=np.float32),
@@ -74,8 +73,7 @@ def features(expert: GaitExpert, obs: dict[str, np.ndarray], base_action: np.nda
 
 def schedule(expert: GaitExpert) -> np.ndarray:
     """(N, 4) bool: the legs the expert's clock has in stance this step."""
-    p = expert.params
-    return ((expert.phase[:, None] + np.asarray(p.offsets)) % 1.0) < p.duty
+    return expert.leg_phase() < expert.params.duty
 
 
 class ResidualMLP:
