@@ -52,6 +52,19 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _init_from(folder: str | None, skill: str) -> Path | None:
+    """``folder/<skill>.npz`` for ``--init-from``; a clear error when it is missing."""
+    if folder is None:
+        return None
+    from gym_legged.go1.residual import residual_path
+
+    path = residual_path(skill, Path(folder))
+    if not path.is_file():
+        raise ValueError(f"--init-from {folder}: no {path.name} there (a folder of trained residuals, e.g. the shipped "
+                         f"gym_legged/go1/residuals)")  # fmt: skip
+    return path
+
+
 def _train_experts(args: argparse.Namespace) -> int:
     from gym_legged.go1 import tune
     from gym_legged.go1.skills import check_skill
@@ -65,7 +78,8 @@ def _train_experts(args: argparse.Namespace) -> int:
             result = residual_train.train(skill, Path(args.work_dir), out_dir=Path(args.residual_dir), steps=args.steps,
                                     num_envs=args.robots_rl, seed=args.seed, randomization=args.randomization,
                                     threads=args.threads, device=args.device,
-                                    push_interval=args.push_interval)  # fmt: skip
+                                    push_interval=args.push_interval,
+                                    init_from=_init_from(args.init_from, skill))  # fmt: skip
             print(f"{skill}: {result['steps']:,} env steps, {result['seconds_this_run']:.0f} s this run -> "
                   f"{result['out']}")  # fmt: skip
         return 0
@@ -189,6 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "
                     "(default: the shipped folder)")  # fmt: skip
+    tr.add_argument("--init-from", default=None, metavar="DIR", help="residual: warm-start new runs from the "
+                    "residuals in DIR (e.g. the shipped folder); --steps then counts the new steps only")  # fmt: skip
     tr.set_defaults(func=_train_experts)
 
     from lerobot_diffuseloco.evaluation import CONDITIONS, DEFAULT_ENV, DEFAULT_TRIALS, POLICY_SPECS, TASKS

@@ -79,3 +79,5 @@ def test_train_experts_trains_a_residual_and_resumes(tmp_path, capsys):
     assert "trot: 128 env steps, 0 s this run" in capsys.readouterr().out
     assert main(["train-experts", "--skills", "gallop"]) == 2
     assert "unknown skill 'gallop'; valid skills" in capsys.readouterr().err
+    assert main(["train-experts", "--skills", "trot", "--init-from", str(tmp_path / "work")]) == 2
+    assert f"--init-from {tmp_path / 'work'}: no trot.npz there" in capsys.readouterr().err

@@ -134,3 +134,28 @@ def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
         train("turn_left", work, out_dir=out, steps=0)
     with pytest.raises(ValueError, match="unknown skill 'gallop'"):
         train("gallop", work, out_dir=out)
+
+
+def test_warm_start_copies_the_actor_holds_it_through_the_critic_warmup_and_records_it(tmp_path):
+    from gym_legged.go1.residual_train import train
+
+    shipped = RESIDUAL_DIR / "turn_left.npz"
+    src = ResidualMLP.load(shipped)
+    work, out = tmp_path / "work", tmp_path / "out"
+    train("turn_left", work, out_dir=out, steps=128, num_envs=4, threads=1, init_from=shipped, critic_warmup=10**9)
+    held = ResidualMLP.load(out / "turn_left.npz")
+    for a, b in zip(src.weights + src.biases, held.weights + held.biases):
+        np.testing.assert_array_equal(a, b)  # the actor is the shipped one, untouched by the updates
+    np.testing.assert_allclose(held.obs_mean, src.obs_mean, atol=0.05)  # the normalizer starts from it
+    assert held.meta["steps"] == src.meta["steps"] + 128
+    assert held.meta["init_from"]["sha256"] == src.digest
+    # Resumed past the warm-up, the actor learns, and the record of the warm start is kept.
+    train("turn_left", work, out_dir=out, steps=256, num_envs=4, threads=1, init_from=None, critic_warmup=128)
+    moved = ResidualMLP.load(out / "turn_left.npz")
+    assert moved.meta["steps"] == src.meta["steps"] + 256 and moved.meta["init_from"]["sha256"] == src.digest
+    assert not np.array_equal(moved.weights[0], src.weights[0])
+    # A residual of another shape cannot seed this recipe's actor.
+    odd = tmp_path / "odd.npz"
+    _tiny_mlp().save(odd)
+    with pytest.raises(ValueError, match="cannot warm-start from a residual with layers"):
+        train("trot", tmp_path / "w2", out_dir=out, steps=128, num_envs=4, threads=1, init_from=odd)

@@ -162,9 +162,52 @@ class ResidualTrainEnv(VecEnv):
         return [indices] if isinstance(indices, int) else indices
 
 
+def _actor_params(model) -> list:
+    policy = model.policy
+    return [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters(), policy.log_std]
+
+
+def _set_actor_trainable(model, trainable: bool) -> None:
+    for p in _actor_params(model):
+        p.requires_grad_(trainable)
+
+
+def _warm_start(model, venv, mlp: ResidualMLP) -> None:
+    """Copy a residual's actor and normalizer into a fresh PPO model and its VecNormalize."""
+    import torch
+
+    layers = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    layers.append(model.policy.action_net)
+    shapes = [tuple(m.weight.shape) for m in layers]
+    if shapes != [w.shape for w in mlp.weights]:
+        raise ValueError(
+            f"cannot warm-start from a residual with layers {[w.shape for w in mlp.weights]}; this recipe's "
+            f"actor has {shapes}"
+        )
+    with torch.no_grad():
+        for m, w, b in zip(layers, mlp.weights, mlp.biases):
+            m.weight.copy_(torch.as_tensor(w))
+            m.bias.copy_(torch.as_tensor(b))
+    venv.obs_rms.mean = mlp.obs_mean.astype(np.float64)
+    venv.obs_rms.var = mlp.obs_var.astype(np.float64)
+    venv.obs_rms.count = float(mlp.meta.get("steps", 1e6))
+
+
+def _read_init(ckpt: Path, init_from: Path | None, model, venv) -> dict | None:
+    """The warm start's record (kept in the checkpoint folder, so a resumed run still knows it)."""
+    record = ckpt / "init_from.json"
+    if model.num_timesteps == 0 and init_from is not None:
+        mlp = ResidualMLP.load(init_from)
+        info = {"sha256": mlp.digest, "steps": int(mlp.meta.get("steps", 0)), "path": str(init_from)}
+        record.write_text(json.dumps(info))
+        return info
+    return json.loads(record.read_text()) if record.exists() else None
+
+
 def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int = 4_000_000, num_envs: int = 128,
           seed: int = 0, randomization: str = "shifted", threads: int | None = None,
-          checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0) -> dict:  # fmt: skip
+          checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0,
+          init_from: Path | None = None, critic_warmup: int = 131_072) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -172,6 +215,13 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     resumes from the last one, and a larger ``steps`` extends a finished run. Larger scale
     is a matter of arguments: more robots per step (``num_envs``), physics ``threads`` (all
     cores by default), and ``device="cuda"`` for PPO's network updates.
+
+    ``init_from`` (a residual ``.npz``, e.g. the shipped one) warm-starts a new run: the
+    actor and the observation normalizer start from it, the critic from scratch, and the
+    actor is held fixed for the first ``critic_warmup`` env steps so that the untrained
+    critic's advantages do not undo it. ``steps`` then counts this run's steps only; the
+    written residual's ``meta`` records both (``steps`` in all, ``init_from``). Ignored
+    when resuming from a checkpoint (which already holds the warm start).
     """
     import torch
     from stable_baselines3 import PPO
@@ -202,6 +252,9 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
                     policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
                                    "activation_fn": torch.nn.Tanh})  # fmt: skip
         done_steps = 0
+        if init_from is not None:
+            _warm_start(model, venv, ResidualMLP.load(init_from))
+    init = _read_init(ckpt, init_from, model, venv)
     remaining = steps - done_steps
     start = time.perf_counter()
 
@@ -219,6 +272,10 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
 
         def _on_step(self) -> bool:
             return True
+
+        def _on_rollout_start(self) -> None:
+            if init is not None:
+                _set_actor_trainable(self.model, self.model.num_timesteps >= critic_warmup)
 
         def _on_rollout_end(self) -> None:
             self.bar.update(self.model.num_timesteps - self.bar.n)
@@ -241,9 +298,12 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         cb.bar.close()
         save()
     seconds = time.perf_counter() - start
-    meta = {"skill": skill, "steps": int(model.num_timesteps), "num_envs": num_envs, "randomization": randomization,
+    total = int(model.num_timesteps) + (init["steps"] if init else 0)
+    meta = {"skill": skill, "steps": total, "num_envs": num_envs, "randomization": randomization,
             "seed": seed, "residual_scale": RESIDUAL_SCALE, "push_interval": push_interval,
             "gait_params": dataclasses.asdict(env.expert.params)}  # fmt: skip
+    if init:
+        meta["init_from"] = init
     path = ResidualMLP.from_sb3(model, venv, meta).save(residual_path(skill, out_dir))
     env.close()
     return {"skill": skill, "steps": int(model.num_timesteps), "seconds_this_run": seconds, "out": str(path)}
