@@ -45,6 +45,7 @@ __all__ = [
     "ResidualMLP",
     "features",
     "residual_path",
+    "sb3_actor_layers",
     "schedule",
 ]
 
@@ -74,6 +75,14 @@ def features(expert: GaitExpert, obs: dict[str, np.ndarray], base_action: np.nda
 def schedule(expert: GaitExpert) -> np.ndarray:
     """(N, 4) bool: the legs the expert's clock has in stance this step."""
     return expert.leg_phase() < expert.params.duty
+
+
+def sb3_actor_layers(model) -> list:
+    """The ``torch.nn.Linear`` layers of an SB3 ``PPO`` MlpPolicy's actor, input to output."""
+    import torch
+
+    layers = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    return [*layers, model.policy.action_net]
 
 
 class ResidualMLP:
@@ -132,10 +141,7 @@ class ResidualMLP:
     @classmethod
     def from_sb3(cls, model, vec_normalize, meta: dict | None = None) -> ResidualMLP:
         """Extract the deterministic actor of an SB3 ``PPO`` MlpPolicy and its ``VecNormalize`` stats."""
-        import torch
-
-        layers = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
-        layers.append(model.policy.action_net)
+        layers = sb3_actor_layers(model)
         w = [m.weight.detach().cpu().numpy() for m in layers]
         b = [m.bias.detach().cpu().numpy() for m in layers]
         rms = vec_normalize.obs_rms

@@ -19,7 +19,15 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
 from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert, trained_params
-from gym_legged.go1.residual import FEATURES, RESIDUAL_SCALE, ResidualMLP, features, residual_path, schedule
+from gym_legged.go1.residual import (
+    FEATURES,
+    RESIDUAL_SCALE,
+    ResidualMLP,
+    features,
+    residual_path,
+    sb3_actor_layers,
+    schedule,
+)
 from gym_legged.go1.skills import SKILL_COMMAND_RANGES, check_skill
 
 __all__ = ["ResidualTrainEnv", "reward", "train"]
@@ -162,22 +170,17 @@ class ResidualTrainEnv(VecEnv):
         return [indices] if isinstance(indices, int) else indices
 
 
-def _actor_params(model) -> list:
-    policy = model.policy
-    return [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters(), policy.log_std]
-
-
 def _set_actor_trainable(model, trainable: bool) -> None:
-    for p in _actor_params(model):
-        p.requires_grad_(trainable)
+    for layer in sb3_actor_layers(model):
+        layer.requires_grad_(trainable)
+    model.policy.log_std.requires_grad_(trainable)
 
 
 def _warm_start(model, venv, mlp: ResidualMLP) -> None:
     """Copy a residual's actor and normalizer into a fresh PPO model and its VecNormalize."""
     import torch
 
-    layers = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
-    layers.append(model.policy.action_net)
+    layers = sb3_actor_layers(model)
     shapes = [tuple(m.weight.shape) for m in layers]
     if shapes != [w.shape for w in mlp.weights]:
         raise ValueError(
@@ -191,17 +194,6 @@ def _warm_start(model, venv, mlp: ResidualMLP) -> None:
     venv.obs_rms.mean = mlp.obs_mean.astype(np.float64)
     venv.obs_rms.var = mlp.obs_var.astype(np.float64)
     venv.obs_rms.count = float(mlp.meta.get("steps", 1e6))
-
-
-def _read_init(ckpt: Path, init_from: Path | None, model, venv) -> dict | None:
-    """The warm start's record (kept in the checkpoint folder, so a resumed run still knows it)."""
-    record = ckpt / "init_from.json"
-    if model.num_timesteps == 0 and init_from is not None:
-        mlp = ResidualMLP.load(init_from)
-        info = {"sha256": mlp.digest, "steps": int(mlp.meta.get("steps", 0)), "path": str(init_from)}
-        record.write_text(json.dumps(info))
-        return info
-    return json.loads(record.read_text()) if record.exists() else None
 
 
 def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int = 4_000_000, num_envs: int = 128,
@@ -236,6 +228,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     ckpt = Path(work_dir) / skill
     ckpt.mkdir(parents=True, exist_ok=True)
     model_file, norm_file, log_file = ckpt / "model.zip", ckpt / "vecnormalize.pkl", ckpt / "log.jsonl"
+    init_file = ckpt / "init_from.json"  # the warm start's record, so that a resumed run still knows it
     env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
                            push_interval=push_interval)  # fmt: skip
     if model_file.exists() and norm_file.exists():
@@ -252,9 +245,13 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
                     policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
                                    "activation_fn": torch.nn.Tanh})  # fmt: skip
         done_steps = 0
+        init_file.unlink(missing_ok=True)  # a record left by an earlier run of this folder
         if init_from is not None:
-            _warm_start(model, venv, ResidualMLP.load(init_from))
-    init = _read_init(ckpt, init_from, model, venv)
+            mlp = ResidualMLP.load(init_from)
+            _warm_start(model, venv, mlp)
+            init_file.write_text(json.dumps({"sha256": mlp.digest, "steps": int(mlp.meta.get("steps", 0)),
+                                             "path": str(init_from)}))  # fmt: skip
+    init = json.loads(init_file.read_text()) if init_file.exists() else None
     remaining = steps - done_steps
     start = time.perf_counter()
 
