@@ -44,12 +44,34 @@ def _eval(args: argparse.Namespace) -> int:
             out.parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise ValueError(f"--json: cannot create the folder {str(out.parent)!r}: {e.strerror}") from e
+    overrides = _parse_overrides(args.override)
     result = ev.evaluate(args.policy, env_id=args.env, tasks=args.tasks, trials=args.trials,
-                         condition=args.condition, seed=args.seed, workers=args.workers)  # fmt: skip
+                         condition=args.condition, seed=args.seed, workers=args.workers,
+                         overrides=overrides)  # fmt: skip
     ev.print_table(result)
     if out is not None:
         print(f"results: {ev.write_json(result, out)}")
     return 0
+
+
+def _parse_overrides(items: list[str] | None) -> dict:
+    """``KEY=VALUE`` pairs of ``eval --override``: a number, or ``LOW,HIGH`` for a range."""
+    out: dict = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        try:
+            if not sep or not key:
+                raise ValueError
+            values = [float(v) for v in text.split(",")]
+            if len(values) > 2:
+                raise ValueError
+        except ValueError:
+            raise ValueError(
+                f"--override {item!r}: write KEY=VALUE, VALUE a number or LOW,HIGH (e.g. sensor_noise_scale=0, "
+                f"friction_range=0.5,1.0)"
+            ) from None
+        out[key] = tuple(values) if len(values) == 2 else values[0]
+    return out
 
 
 def _init_from(folder: str | None, skill: str) -> Path | None:
@@ -222,6 +244,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="seed of the trials (default 0)")
     ev.add_argument("--workers", type=int, default=1, help="processes to split each task's trials over (default 1)")
     ev.add_argument("--json", default=None, metavar="OUT", help="write the results as JSON to this file")
+    ev.add_argument("--override", nargs="+", default=None, metavar="KEY=VALUE",
+                    help="change part of the condition's randomization, for ablations (recorded in the JSON): "
+                    "sensor_noise_scale=0 (exact sensors), push_velocity=0 (no pushes), action_latency_range=0,0, "
+                    "friction_range=0.5,1.0, ... (the fields of gym_legged.go1.randomize.DomainRandomization)",
+                    )  # fmt: skip
     ev.set_defaults(func=_eval)
 
     from datasets_scripts.collect import add_arguments as add_collect_arguments

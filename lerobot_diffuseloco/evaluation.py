@@ -34,7 +34,7 @@ import multiprocessing
 import os
 import sys
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,6 +124,39 @@ def check_condition(condition: str) -> str:
     if condition not in CONDITIONS:
         raise ValueError(f"unknown condition {condition!r}; valid conditions: {list(CONDITIONS)}")
     return condition
+
+
+def check_overrides(condition: str, overrides: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Randomization ``overrides`` of ``condition``'s preset, validated (ValueError names the problem).
+
+    Keys are :class:`~gym_legged.go1.randomize.DomainRandomization` fields (each also an env
+    keyword): ranges as ``(low, high)``, scalars as numbers. They ablate one part of a
+    condition, e.g. ``{"sensor_noise_scale": 0}`` (exact sensors) or ``{"push_velocity": 0}``
+    (no pushes). Returns them with ranges as tuples of floats.
+    """
+    from gym_legged.go1.randomize import DomainRandomization, resolve
+
+    check_condition(condition)
+    if not overrides:
+        return {}
+    valid = DomainRandomization.fields_as_keywords()
+    unknown = sorted(k for k in overrides if k not in valid)
+    if unknown:
+        raise ValueError(f"unknown randomization override(s) {unknown}; valid keys: {list(valid)}")
+    if any(v is None for v in overrides.values()):
+        raise ValueError("an override needs a value (to turn pushes off, set push_velocity to 0)")
+    rand = resolve(CONDITIONS[check_condition(condition)], dict(overrides))  # the preset's own checks
+    return {k: getattr(rand, k) for k in overrides}
+
+
+def condition_label(condition: str, overrides: Mapping[str, Any] | None) -> str:
+    """``condition`` plus its overrides, e.g. ``shifted, sensor_noise_scale=0.0``."""
+    parts = [condition] + [f"{k}={_override_text(v)}" for k, v in (overrides or {}).items()]
+    return ", ".join(parts)
+
+
+def _override_text(value: Any) -> str:
+    return ",".join(f"{v:g}" for v in value) if isinstance(value, tuple | list) else f"{value:g}"
 
 
 def parse_policy_spec(spec: str) -> tuple[str, str]:
@@ -337,6 +370,7 @@ def run_trials(
     measure_steps: int = 500,
     num_threads: int | None = None,
     on_step: Callable[[int], None] | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> TrialResults:
     """Run ``num_trials`` trials of ``task`` as one batch of robots; return their outcomes.
 
@@ -355,14 +389,17 @@ def run_trials(
         settle_steps, measure_steps: control steps (0.02 s) of settling and measurement.
         num_threads: physics threads of the vector env (default: its own).
         on_step: called with ``num_trials`` after every control step (progress bars).
+        overrides: randomization overrides of the condition (:func:`check_overrides`).
     """
     spec = TASKS[check_tasks([task])[0]]
     randomization = CONDITIONS[check_condition(condition)]
+    overrides = check_overrides(condition, overrides)
     total = settle_steps + measure_steps
     kwargs: dict[str, Any] = {
         "fixed_command": spec.command,
         "randomization": randomization,
         "max_episode_steps": total + 1,
+        **overrides,
     }
     if num_threads is not None:
         kwargs["num_threads"] = num_threads
@@ -430,14 +467,15 @@ _WORKER_POLICIES: dict[tuple[str, str], LocomotionPolicy] = {}
 
 def _run_job(job: tuple) -> tuple[int, TrialResults]:
     """One block of trials in a worker process; the worker builds its policy once and keeps it."""
-    job_id, spec, env_id, task, condition, size, seed, settle, measure, threads = job
+    job_id, spec, env_id, task, condition, size, seed, settle, measure, threads, overrides = job
     key = (spec, env_id)
     if key not in _WORKER_POLICIES:
         _WORKER_POLICIES[key] = make_policy(spec, env_id)
         torch = sys.modules.get("torch")
         if torch is not None:  # the workers share the cores: one torch thread each, not one per core each
             torch.set_num_threads(1)
-    res = run_trials(_WORKER_POLICIES[key], task, size, seed, env_id, condition, settle, measure, threads)
+    res = run_trials(_WORKER_POLICIES[key], task, size, seed, env_id, condition, settle, measure, threads,
+                     overrides=overrides)  # fmt: skip
     return job_id, res
 
 
@@ -461,6 +499,7 @@ def evaluate(
     settle_s: float = DEFAULT_SETTLE_S,
     measure_s: float = DEFAULT_MEASURE_S,
     progress: bool = True,
+    overrides: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run the protocol and return the ``eval --json`` dict (DESIGN section 8).
 
@@ -476,15 +515,18 @@ def evaluate(
             most ``trials``); 1 runs in this process.
         settle_s, measure_s: settling and measured durations (rounded to 0.02 s steps).
         progress: show a tqdm bar (robot-steps) on stderr.
+        overrides: change parts of the condition's randomization, for ablations
+            (:func:`check_overrides`; e.g. ``{"sensor_noise_scale": 0}``).
 
     Returns:
         ``{"policy": str, "env": str, "condition": str, "trials": int, "tasks": {task:
         {"stability", "ev_mean", "ev_std", "rp_angvel", "gaits": {"trot", "pace", "other"}}}}``;
-        ``None`` for the metrics of a task whose every trial fell.
+        ``None`` for the metrics of a task whose every trial fell. With ``overrides``, also
+        ``"overrides": {key: value}`` (ranges as ``[low, high]``).
     """
     check_env(env_id)
     task_names = check_tasks(tasks)
-    check_condition(condition)
+    overrides = check_overrides(condition, overrides)
     if isinstance(policy, str):
         parse_policy_spec(policy)
         name = policy
@@ -511,7 +553,7 @@ def evaluate(
         total=len(task_names) * trials * (settle + measure),
         unit="robot-step",
         unit_scale=True,
-        desc=f"eval {name} [{condition}]",
+        desc=f"eval {name} [{condition_label(condition, overrides)}]",
         disable=not progress,
     )
     per_task: dict[str, TrialResults] = {}
@@ -530,6 +572,7 @@ def evaluate(
                     settle,
                     measure,
                     on_step=bar.update,
+                    overrides=overrides,
                 )
         else:
             threads = max(1, (os.cpu_count() or 1) // workers)
@@ -548,6 +591,7 @@ def evaluate(
                             settle,
                             measure,
                             threads,
+                            overrides,
                         )
                     )
                     keys.append(task)
@@ -569,13 +613,16 @@ def evaluate(
                 per_task[task] = TrialResults.concatenate([p for p, k in zip(parts, keys) if k == task])
     finally:
         bar.close()
-    return {
+    result = {
         "policy": name,
         "env": env_id,
         "condition": condition,
         "trials": trials,
         "tasks": {task: summarize(per_task[task]) for task in task_names},
     }
+    if overrides:
+        result["overrides"] = {k: list(v) if isinstance(v, tuple) else v for k, v in overrides.items()}
+    return result
 
 
 # ------------------------------------------------------------------ output
@@ -602,7 +649,9 @@ def format_table(results: dict[str, Any] | Sequence[dict[str, Any]]) -> str:
         raise ValueError("format_table needs at least one result")
     tasks = [t for t in TASKS if any(t in r["tasks"] for r in results)]
     tasks += [t for r in results for t in r["tasks"] if t not in tasks]
-    header = ["task", "metric"] + [f"{r['policy']} [{r['condition']}, {r['trials']} trials]" for r in results]
+    header = ["task", "metric"] + [
+        f"{r['policy']} [{condition_label(r['condition'], r.get('overrides'))}, {r['trials']} trials]" for r in results
+    ]
     rows = []
     for task in tasks:
         cells: dict[str, list[str]] = {

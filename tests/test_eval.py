@@ -201,6 +201,37 @@ def test_expert_specs_are_validated_before_importing_the_experts(monkeypatch):
     assert parse_policy_spec("default") == ("checkpoint", str(DEFAULT_CHECKPOINT))
 
 
+def test_overrides_replace_parts_of_the_condition_and_are_recorded(stand_result):
+    import dataclasses
+
+    from gym_legged.go1.randomize import PRESETS, DomainRandomization
+
+    # Every field of the shifted condition overridden with the nominal robot's value: the
+    # nominal numbers, to the digit (pushes of zero velocity change nothing).
+    nominal = dataclasses.asdict(PRESETS["none"])
+    overrides = {k: nominal[k] for k in DomainRandomization.fields_as_keywords() if nominal[k] is not None}
+    overrides["push_velocity"] = 0.0
+    r = evaluate("stand", trials=3, condition="shifted", overrides=overrides, **FAST)
+    assert r["tasks"] == stand_result["tasks"]
+    assert r["condition"] == "shifted" and list(r) == ["policy", "env", "condition", "trials", "tasks", "overrides"]
+    assert r["overrides"]["friction_range"] == [nominal["friction_range"][0]] * 2
+    assert json.loads(json.dumps(r)) == r
+    # One part changed: the numbers move, the label says what was changed.
+    soft = evaluate("stand", trials=3, tasks=["turn_left"], overrides={"kp_factor_range": (0.5, 0.5)}, **FAST)
+    assert soft["overrides"] == {"kp_factor_range": [0.5, 0.5]}
+    assert soft["tasks"]["turn_left"]["rp_angvel"] != stand_result["tasks"]["turn_left"]["rp_angvel"]
+    assert "stand [nominal, kp_factor_range=0.5,0.5, 3 trials]" in format_table(soft)
+
+
+def test_bad_overrides_name_the_problem():
+    with pytest.raises(ValueError, match=r"override\(s\) \['noise'\]; valid keys: .*friction_range"):
+        evaluate("stand", overrides={"noise": 0})
+    with pytest.raises(ValueError, match=r"friction_range must be finite with low <= high"):
+        evaluate("stand", overrides={"friction_range": (2.0, 1.0)})
+    with pytest.raises(ValueError, match="set push_velocity to 0"):
+        evaluate("stand", overrides={"push_interval": None})
+
+
 def test_bad_input_names_the_valid_choices(tmp_path):
     with pytest.raises(ValueError, match=r"unknown task 'walk'.*forward_0.3.*turn_right"):
         evaluate("stand", tasks=["walk"])
@@ -232,6 +263,12 @@ def test_cli_eval_prints_the_table_and_writes_the_json(tmp_path, capsys):
     assert m["stability"] == 100.0 and m["ev_mean"] == pytest.approx(100.0, abs=2.0)
     printed = capsys.readouterr().out
     assert "forward_0.5" in printed and "E_v (%)" in printed and str(out) in printed
+    ablated = tmp_path / "ablated.json"
+    argv = ["eval", "--policy", "stand", "--tasks", "turn_left", "--trials", "1", "--condition", "shifted",
+            "--override", "sensor_noise_scale=0", "friction_range=0.5,1.0", "--json", str(ablated)]  # fmt: skip
+    assert main(argv) == 0
+    assert json.loads(ablated.read_text())["overrides"] == {"sensor_noise_scale": 0.0, "friction_range": [0.5, 1.0]}
+    assert "shifted, sensor_noise_scale=0, friction_range=0.5,1" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(
@@ -242,6 +279,9 @@ def test_cli_eval_prints_the_table_and_writes_the_json(tmp_path, capsys):
         (["--policy", "stand", "--condition", "wild"], "valid conditions: ['nominal', 'shifted']"),
         (["--policy", "nope"], "unknown policy spec 'nope'; valid specs:"),
         (["--policy", "stand", "--trials", "0"], "trials must be a positive integer"),
+        (["--policy", "stand", "--override", "sensor_noise_scale"], "write KEY=VALUE, VALUE a number or LOW,HIGH"),
+        (["--policy", "stand", "--override", "friction_range=1,2,3"], "write KEY=VALUE"),
+        (["--policy", "stand", "--override", "gravity=0"], "unknown randomization override(s) ['gravity']"),
     ],
 )
 def test_cli_eval_bad_input_exits_2(args, message, tmp_path, capsys):
