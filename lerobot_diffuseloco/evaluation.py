@@ -145,12 +145,12 @@ def check_overrides(condition: str, overrides: Mapping[str, Any] | None) -> dict
         raise ValueError(f"unknown randomization override(s) {unknown}; valid keys: {list(valid)}")
     if any(v is None for v in overrides.values()):
         raise ValueError("an override needs a value (to turn pushes off, set push_velocity to 0)")
-    rand = resolve(CONDITIONS[check_condition(condition)], dict(overrides))  # the preset's own checks
+    rand = resolve(CONDITIONS[condition], dict(overrides))  # the preset's own checks
     return {k: getattr(rand, k) for k in overrides}
 
 
 def condition_label(condition: str, overrides: Mapping[str, Any] | None) -> str:
-    """``condition`` plus its overrides, e.g. ``shifted, sensor_noise_scale=0.0``."""
+    """``condition`` plus its overrides, e.g. ``shifted, sensor_noise_scale=0, friction_range=0.5,1``."""
     parts = [condition] + [f"{k}={_override_text(v)}" for k, v in (overrides or {}).items()]
     return ", ".join(parts)
 
