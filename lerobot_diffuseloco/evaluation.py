@@ -392,8 +392,8 @@ def run_trials(
         overrides: randomization overrides of the condition (:func:`check_overrides`).
     """
     spec = TASKS[check_tasks([task])[0]]
-    randomization = CONDITIONS[check_condition(condition)]
-    overrides = check_overrides(condition, overrides)
+    overrides = check_overrides(condition, overrides)  # checks the condition too
+    randomization = CONDITIONS[condition]
     total = settle_steps + measure_steps
     kwargs: dict[str, Any] = {
         "fixed_command": spec.command,
