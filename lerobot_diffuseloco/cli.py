@@ -101,7 +101,8 @@ def _train_experts(args: argparse.Namespace) -> int:
                                     num_envs=args.robots_rl, seed=args.seed, randomization=args.randomization,
                                     threads=args.threads, device=args.device,
                                     push_interval=args.push_interval,
-                                    init_from=_init_from(args.init_from, skill))  # fmt: skip
+                                    init_from=_init_from(args.init_from, skill),
+                                    residual_scale=args.residual_scale)  # fmt: skip
             print(f"{skill}: {result['steps']:,} env steps, {result['seconds_this_run']:.0f} s this run -> "
                   f"{result['out']}")  # fmt: skip
         return 0
@@ -196,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
 
     from gym_legged.go1.experts import RESIDUAL_DIR, TRAINED_PARAMS
+    from gym_legged.go1.residual import RESIDUAL_SCALE
     from gym_legged.go1.skills import SKILLS
 
     tr = sub.add_parser(
@@ -221,6 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--threads", type=int, default=None, help="residual: physics threads (default: all cores)")
     tr.add_argument("--push-interval", type=float, default=2.0, help="residual: seconds between pushes of the "
                     "training robots (the evaluation's shifted condition: 5)")  # fmt: skip
+    tr.add_argument("--residual-scale", type=float, default=RESIDUAL_SCALE,
+                    help=f"residual: its range in action units (default {RESIDUAL_SCALE}); a warm start from "
+                    "another scale is rescaled to start the same")  # fmt: skip
     tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from gym_legged.go1.residual import ResidualMLP
 from lerobot_diffuseloco.cli import main
 
 
@@ -77,6 +78,10 @@ def test_train_experts_trains_a_residual_and_resumes(tmp_path, capsys):
     assert (tmp_path / "out" / "trot.npz").exists() and (tmp_path / "work" / "trot" / "model.zip").exists()
     assert main(args) == 0  # a finished run only exports again
     assert "trot: 128 env steps, 0 s this run" in capsys.readouterr().out
+    wider = [*args[:-4], "--work-dir", str(tmp_path / "w2"), "--residual-dir", str(tmp_path / "o2"),
+             "--residual-scale", "0.4"]  # fmt: skip
+    assert main(wider) == 0
+    assert ResidualMLP.load(tmp_path / "o2" / "trot.npz").meta["residual_scale"] == 0.4
     assert main(["train-experts", "--skills", "gallop"]) == 2
     assert "unknown skill 'gallop'; valid skills" in capsys.readouterr().err
     assert main(["train-experts", "--skills", "trot", "--init-from", str(tmp_path / "work")]) == 2

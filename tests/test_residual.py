@@ -52,6 +52,20 @@ def test_residual_round_trips_and_adds_a_bounded_correction(tmp_path):
         assert 0 < np.abs(a - base).max() <= 0.3 + 1e-6
 
 
+def test_each_residual_applies_the_scale_it_was_trained_with():
+    mlp = _tiny_mlp()
+    mlp.weights[-1] *= 100.0  # saturated: every correction at the clip
+    gait = GaitExpert("trot", make_expert("trot", residual=False).params)
+    for scale, meta in ((0.3, {}), (0.3, {"residual_scale": 0.3}), (0.45, {"residual_scale": 0.45})):
+        mlp.meta = meta
+        policy = ResidualExpert("trot", mlp)
+        policy.reset(3)
+        gait.reset(3)
+        a, base = policy.act(_obs()), gait.act(_obs())
+        inside = np.abs(base) < 1.0 - scale  # not clipped at the action bounds
+        np.testing.assert_allclose(np.abs(a - base)[inside], scale, atol=1e-5)
+
+
 def test_residual_of_other_gait_parameters_or_shape_is_refused(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="is not a readable residual .*; retrain it with diffuseloco train-experts"):
@@ -60,8 +74,9 @@ def test_residual_of_other_gait_parameters_or_shape_is_refused(tmp_path):
     other = dataclasses.replace(gait, period=gait.period + 0.05)
     with pytest.raises(ValueError, match=r"trained on other gait parameters \(differing: \['period'\]\); retrain"):
         ResidualExpert("trot", _tiny_mlp({"gait_params": dataclasses.asdict(other)}))
-    with pytest.raises(ValueError, match="residual_scale 0.5"):
-        ResidualExpert("trot", _tiny_mlp({"residual_scale": 0.5}))
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match=f"residual_scale {bad}, outside"):
+            ResidualExpert("trot", _tiny_mlp({"residual_scale": bad}))
     with pytest.raises(ValueError, match=f"input 10 \\(expected {FEATURES}\\)"):
         ResidualMLP([np.zeros((12, 10))], [np.zeros(12)], np.zeros(10), np.ones(10), 10.0)
 
@@ -154,6 +169,19 @@ def test_warm_start_copies_the_actor_holds_it_through_the_critic_warmup_and_reco
     moved = ResidualMLP.load(out / "turn_left.npz")
     assert moved.meta["steps"] == src.meta["steps"] + 256 and moved.meta["init_from"]["sha256"] == src.digest
     assert not np.array_equal(moved.weights[0], src.weights[0])
+    # A warm start at another scale starts from the same corrections: the output layer
+    # rescaled by old / new; a resumed run keeps its scale whatever it is asked for.
+    train("turn_left", tmp_path / "w3", out_dir=tmp_path / "o3", steps=128, num_envs=4, threads=1,
+          init_from=shipped, critic_warmup=10**9, residual_scale=0.45)  # fmt: skip
+    wider = ResidualMLP.load(tmp_path / "o3" / "turn_left.npz")
+    assert wider.meta["residual_scale"] == 0.45
+    for i, (a, b) in enumerate(zip(src.weights + src.biases, wider.weights + wider.biases)):
+        last = i in (len(src.weights) - 1, 2 * len(src.weights) - 1)
+        np.testing.assert_allclose(b, a * (0.3 / 0.45 if last else 1.0), rtol=1e-6, atol=1e-7)
+    train("turn_left", tmp_path / "w3", out_dir=tmp_path / "o3", steps=256, num_envs=4, threads=1)
+    assert ResidualMLP.load(tmp_path / "o3" / "turn_left.npz").meta["residual_scale"] == 0.45
+    with pytest.raises(ValueError, match="residual_scale must be in"):
+        train("turn_left", tmp_path / "w4", out_dir=out, steps=128, num_envs=4, threads=1, residual_scale=2.0)
     # A residual of another shape cannot seed this recipe's actor.
     odd = tmp_path / "odd.npz"
     _tiny_mlp().save(odd)

@@ -5,7 +5,10 @@ the one asked for) but tracks its command only roughly and loses its balance und
 latency, pushes and soft actuators. A residual policy learns, per skill, a correction
 added to the expert's action:
 
-    action = clip(expert(obs) + RESIDUAL_SCALE * clip(mlp(features), -1, 1), -1, 1)
+    action = clip(expert(obs) + scale * clip(mlp(features), -1, 1), -1, 1)
+
+with ``scale`` the residual's own (``meta["residual_scale"]``, :data:`RESIDUAL_SCALE` by
+default).
 
 ``features`` are what the expert sees (robot I/O, command) plus its internal state (each
 leg's clock phase as sin/cos, its velocity estimate) and its own action. Training
@@ -49,7 +52,8 @@ __all__ = [
     "schedule",
 ]
 
-#: The residual's range in action units (the env's action scale makes one unit 0.5 rad).
+#: The residual's default range in action units (the env's action scale makes one unit
+#: 0.5 rad); each residual file records the one it was trained with.
 RESIDUAL_SCALE = 0.3
 #: Width of :func:`features`.
 FEATURES = 42 + 3 + 8 + 12 + 3
@@ -164,10 +168,11 @@ class ResidualExpert(LocomotionPolicy):
                     f"the {skill} residual was trained on other gait parameters (differing: {diff}); retrain it "
                     f"(diffuseloco train-experts --skills {skill}) or restore the gait parameters it was trained on"
                 )
-        if residual.meta.get("residual_scale", RESIDUAL_SCALE) != RESIDUAL_SCALE:
+        self.scale = float(residual.meta.get("residual_scale", RESIDUAL_SCALE))
+        if not 0.0 < self.scale <= 1.0:
             raise ValueError(
-                f"the {skill} residual was trained with residual_scale {residual.meta['residual_scale']}, this "
-                f"version uses {RESIDUAL_SCALE}; retrain it (diffuseloco train-experts --skills {skill})"
+                f"the {skill} residual has residual_scale {self.scale}, outside (0, 1] action units; retrain it "
+                f"(diffuseloco train-experts --skills {skill})"
             )
         self.residual = residual
         self.reset(1)
@@ -186,7 +191,7 @@ class ResidualExpert(LocomotionPolicy):
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         base = self.expert.act(obs)
         res = self.residual(features(self.expert, obs, base))
-        return np.clip(base + RESIDUAL_SCALE * res, -1.0, 1.0).astype(np.float32)
+        return np.clip(base + self.scale * res, -1.0, 1.0).astype(np.float32)
 
 
 def residual_path(skill: str, directory: Path = RESIDUAL_DIR) -> Path:

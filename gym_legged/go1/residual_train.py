@@ -70,7 +70,7 @@ class ResidualTrainEnv(VecEnv):
 
     def __init__(self, skill: str, num_envs: int = 128, randomization: str = "shifted", episode_s: float = 10.0,
                  seed: int = 0, num_threads: int | None = None, command_interval: tuple[float, float] = (1.0, 4.0),
-                 push_interval: float | None = 2.0) -> None:  # fmt: skip
+                 push_interval: float | None = 2.0, residual_scale: float = RESIDUAL_SCALE) -> None:  # fmt: skip
         import gymnasium as gym
         from gymnasium import spaces
 
@@ -84,6 +84,7 @@ class ResidualTrainEnv(VecEnv):
                                 command_resample_interval=command_interval, max_episode_steps=self.steps,
                                 push_interval=push_interval)  # fmt: skip
         self.expert = GaitExpert(skill, trained_params(skill))
+        self.residual_scale = _check_scale(residual_scale)
         obs_space = spaces.Box(-np.inf, np.inf, shape=(FEATURES,), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
         self.render_mode = None
@@ -117,7 +118,7 @@ class ResidualTrainEnv(VecEnv):
         res = self._actions
         stance = schedule(self.expert)  # the clock of the step these actions belong to
         command = self._obs["goal"].astype(np.float64)
-        action = np.clip(self._base + RESIDUAL_SCALE * res, -1.0, 1.0)
+        action = np.clip(self._base + self.residual_scale * res, -1.0, 1.0)
         obs, _, term, trunc, info = self.env.step(action)
         rew = reward(self.skill, command, info, stance, res, self._last_res, term)
         self._last_res = res.copy()
@@ -170,14 +171,25 @@ class ResidualTrainEnv(VecEnv):
         return [indices] if isinstance(indices, int) else indices
 
 
+def _check_scale(scale) -> float:
+    if not isinstance(scale, (int, float)) or not 0.0 < scale <= 1.0:
+        raise ValueError(f"residual_scale must be in (0, 1] action units, got {scale!r}")
+    return float(scale)
+
+
 def _set_actor_trainable(model, trainable: bool) -> None:
     for layer in sb3_actor_layers(model):
         layer.requires_grad_(trainable)
     model.policy.log_std.requires_grad_(trainable)
 
 
-def _warm_start(model, venv, mlp: ResidualMLP) -> None:
-    """Copy a residual's actor and normalizer into a fresh PPO model and its VecNormalize."""
+def _warm_start(model, venv, mlp: ResidualMLP, residual_scale: float) -> None:
+    """Copy a residual's actor and normalizer into a fresh PPO model and its VecNormalize.
+
+    A residual trained at another ``residual_scale`` has its output layer rescaled by
+    old / new, so that the new run starts from the same corrections (those that were
+    clipped at the old range now reach further).
+    """
     import torch
 
     layers = sb3_actor_layers(model)
@@ -187,10 +199,12 @@ def _warm_start(model, venv, mlp: ResidualMLP) -> None:
             f"cannot warm-start from a residual with layers {[w.shape for w in mlp.weights]}; this recipe's "
             f"actor has {shapes}"
         )
+    ratio = float(mlp.meta.get("residual_scale", RESIDUAL_SCALE)) / residual_scale
     with torch.no_grad():
-        for m, w, b in zip(layers, mlp.weights, mlp.biases):
-            m.weight.copy_(torch.as_tensor(w))
-            m.bias.copy_(torch.as_tensor(b))
+        for i, (m, w, b) in enumerate(zip(layers, mlp.weights, mlp.biases)):
+            k = ratio if i == len(layers) - 1 else 1.0
+            m.weight.copy_(torch.as_tensor(w * k))
+            m.bias.copy_(torch.as_tensor(b * k))
     venv.obs_rms.mean = mlp.obs_mean.astype(np.float64)
     venv.obs_rms.var = mlp.obs_var.astype(np.float64)
     venv.obs_rms.count = float(mlp.meta.get("steps", 1e6))
@@ -199,7 +213,8 @@ def _warm_start(model, venv, mlp: ResidualMLP) -> None:
 def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int = 4_000_000, num_envs: int = 128,
           seed: int = 0, randomization: str = "shifted", threads: int | None = None,
           checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0,
-          init_from: Path | None = None, critic_warmup: int = 131_072) -> dict:  # fmt: skip
+          init_from: Path | None = None, critic_warmup: int = 131_072,
+          residual_scale: float = RESIDUAL_SCALE) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -214,6 +229,9 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     critic's advantages do not undo it. ``steps`` then counts this run's steps only; the
     written residual's ``meta`` records both (``steps`` in all, ``init_from``). Ignored
     when resuming from a checkpoint (which already holds the warm start).
+
+    ``residual_scale``: the residual's range in action units (recorded in the written
+    file, which the expert then applies); a resumed run keeps its checkpoint's.
     """
     import torch
     from stable_baselines3 import PPO
@@ -229,9 +247,15 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     ckpt.mkdir(parents=True, exist_ok=True)
     model_file, norm_file, log_file = ckpt / "model.zip", ckpt / "vecnormalize.pkl", ckpt / "log.jsonl"
     init_file = ckpt / "init_from.json"  # the warm start's record, so that a resumed run still knows it
+    recipe_file = ckpt / "recipe.json"  # what a resumed run must keep
+    resuming = model_file.exists() and norm_file.exists()
+    if resuming:  # checkpoints from before recipe.json were all trained at the default scale
+        recipe = json.loads(recipe_file.read_text()) if recipe_file.exists() else {}
+        residual_scale = recipe.get("residual_scale", RESIDUAL_SCALE)
     env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
-                           push_interval=push_interval)  # fmt: skip
-    if model_file.exists() and norm_file.exists():
+                           push_interval=push_interval, residual_scale=residual_scale)  # fmt: skip
+    residual_scale = env.residual_scale
+    if resuming:
         venv = VecNormalize.load(str(norm_file), env)
         venv.training = True
         model = PPO.load(str(model_file), env=venv, device=device)
@@ -245,10 +269,11 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
                     policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
                                    "activation_fn": torch.nn.Tanh})  # fmt: skip
         done_steps = 0
+        recipe_file.write_text(json.dumps({"residual_scale": residual_scale}))
         init_file.unlink(missing_ok=True)  # a record left by an earlier run of this folder
         if init_from is not None:
             mlp = ResidualMLP.load(init_from)
-            _warm_start(model, venv, mlp)
+            _warm_start(model, venv, mlp, residual_scale)
             init_file.write_text(json.dumps({"sha256": mlp.digest, "steps": int(mlp.meta.get("steps", 0)),
                                              "path": str(init_from)}))  # fmt: skip
     init = json.loads(init_file.read_text()) if init_file.exists() else None
@@ -297,7 +322,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     seconds = time.perf_counter() - start
     total = int(model.num_timesteps) + (init["steps"] if init else 0)
     meta = {"skill": skill, "steps": total, "num_envs": num_envs, "randomization": randomization,
-            "seed": seed, "residual_scale": RESIDUAL_SCALE, "push_interval": push_interval,
+            "seed": seed, "residual_scale": residual_scale, "push_interval": push_interval,
             "gait_params": dataclasses.asdict(env.expert.params)}  # fmt: skip
     if init:
         meta["init_from"] = init
