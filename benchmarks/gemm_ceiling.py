@@ -41,22 +41,16 @@ from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 TARGET_HZ = {"default": 300.0, "paper": 60.0}
 
 
-def per_step_gemms(model) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """(name, weight (out, in), bias) of each GEMM a denoising step runs, in order."""
+def per_step_gemms(model) -> list[tuple[str, int, int]]:
+    """(name, out features, in features) of each GEMM a denoising step runs, in order."""
     out = []
     for i, layer in enumerate(model.transformer.decoder.layers):
         d = layer.self_attn.embed_dim
-        sa_w, sa_b = layer.self_attn.in_proj_weight, layer.self_attn.in_proj_bias
-        ca_w, ca_b = layer.multihead_attn.in_proj_weight, layer.multihead_attn.in_proj_bias
-        for name, w, b in (
-            ("self_qkv", sa_w, sa_b),
-            ("self_out", layer.self_attn.out_proj.weight, layer.self_attn.out_proj.bias),
-            ("cross_q", ca_w[:d], ca_b[:d]),
-            ("cross_out", layer.multihead_attn.out_proj.weight, layer.multihead_attn.out_proj.bias),
-            ("ff1", layer.linear1.weight, layer.linear1.bias),
-            ("ff2", layer.linear2.weight, layer.linear2.bias),
-        ):
-            out.append((f"l{i}_{name}", w.detach().numpy().astype(np.float32), b.detach().numpy().astype(np.float32)))
+        ff = layer.linear1.out_features
+        out += [(f"l{i}_{name}", n_out, n_in) for name, n_out, n_in in (
+            ("self_qkv", 3 * d, d), ("self_out", d, d), ("cross_q", d, d), ("cross_out", d, d), ("ff1", ff, d),
+            ("ff2", d, ff),
+        )]  # fmt: skip
     return out
 
 
@@ -64,24 +58,25 @@ def gemm_graph(gemms, rows: int, steps: int) -> tuple[onnx.ModelProto, float]:
     """The chained GEMM-only graph of ``steps`` denoising steps, and its GFLOP per run."""
     inits, nodes = [], []
     rng = np.random.default_rng(0)
-    for name, w, b in gemms:
+    for name, n_out, n_in in gemms:
         # Speed does not depend on the values, as long as they stay normal numbers: random
         # weights of the real shapes, scaled so that the activations keep unit size along
         # the chain (the real weights, without the layer norms, would let them fade into
         # denormals or grow to inf over 60 products).
-        unit = (rng.standard_normal(w.shape) / np.sqrt(w.shape[1])).astype(np.float32)
-        inits += [numpy_helper.from_array(unit, f"{name}_w"), numpy_helper.from_array(np.zeros_like(b), f"{name}_b")]
-    d = gemms[0][1].shape[1]
+        unit = (rng.standard_normal((n_out, n_in)) / np.sqrt(n_in)).astype(np.float32)
+        inits += [numpy_helper.from_array(unit, f"{name}_w"),
+                  numpy_helper.from_array(np.zeros(n_out, dtype=np.float32), f"{name}_b")]  # fmt: skip
+    d = gemms[0][2]
     inits += [numpy_helper.from_array(np.array(v, dtype=np.int64), n) for n, v in
               (("s0", [0]), ("sd", [d]), ("ax", [1]))]  # fmt: skip
     x, flops = "x", 0.0
     for s in range(steps):
-        for name, w, _ in gemms:
+        for name, n_out, n_in in gemms:
             y = f"s{s}_{name}"
             nodes.append(helper.make_node("Gemm", [x, f"{name}_w", f"{name}_b"], [y], transB=1))
-            flops += 2.0 * rows * w.size
+            flops += 2.0 * rows * n_out * n_in
             x = y
-            if w.shape[0] != d and name.endswith("qkv"):  # the attention's place: back to d columns
+            if n_out != d and name.endswith("qkv"):  # the attention's place: back to d columns
                 nodes.append(helper.make_node("Slice", [x, "s0", "sd", "ax"], [y + "_d"]))
                 x = y + "_d"
     graph = helper.make_graph(
@@ -137,7 +132,7 @@ def main() -> None:
             gemms = per_step_gemms(loaded.model)
             model, gflop = gemm_graph(gemms, rows, config.num_inference_steps)
             sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
-            x = np.random.default_rng(0).standard_normal((rows, gemms[0][1].shape[1]), dtype=np.float32)
+            x = np.random.default_rng(0).standard_normal((rows, gemms[0][2]), dtype=np.float32)
             check_finite(sess, x)
             export(loaded, tmp / f"{preset}.onnx")
             full = OnnxRuntimeBackend(tmp / f"{preset}.onnx", threads=1)
@@ -148,7 +143,7 @@ def main() -> None:
             }
             report["presets"][preset] = {
                 "gflop_per_sample": gflop, "denoising_steps": config.num_inference_steps, "rows": rows,
-                "gemms_per_step": len(gemms), "weights_per_step": int(sum(w.size for _, w, _ in gemms)),
+                "gemms_per_step": len(gemms), "weights_per_step": sum(o * i for _, o, i in gemms),
                 "target_hz": TARGET_HZ[preset],
             }  # fmt: skip
         per_round: dict[str, list[float]] = {"numpy_512_gflops": []}
