@@ -50,11 +50,19 @@ __all__ = [
     "residual_path",
     "sb3_actor_layers",
     "schedule",
+    "valid_scale",
 ]
 
 #: The residual's default range in action units (the env's action scale makes one unit
 #: 0.5 rad); each residual file records the one it was trained with.
 RESIDUAL_SCALE = 0.3
+
+
+def valid_scale(scale) -> bool:
+    """Whether ``scale`` is a residual range in action units: a number in (0, 1]."""
+    return isinstance(scale, (int, float)) and not isinstance(scale, bool) and 0.0 < scale <= 1.0
+
+
 #: Width of :func:`features`.
 FEATURES = 42 + 3 + 8 + 12 + 3
 
@@ -168,12 +176,13 @@ class ResidualExpert(LocomotionPolicy):
                     f"the {skill} residual was trained on other gait parameters (differing: {diff}); retrain it "
                     f"(diffuseloco train-experts --skills {skill}) or restore the gait parameters it was trained on"
                 )
-        self.scale = float(residual.meta.get("residual_scale", RESIDUAL_SCALE))
-        if not 0.0 < self.scale <= 1.0:
+        self.scale = residual.meta.get("residual_scale", RESIDUAL_SCALE)
+        if not valid_scale(self.scale):
             raise ValueError(
                 f"the {skill} residual has residual_scale {self.scale}, outside (0, 1] action units; retrain it "
                 f"(diffuseloco train-experts --skills {skill})"
             )
+        self.scale = float(self.scale)
         self.residual = residual
         self.reset(1)
 

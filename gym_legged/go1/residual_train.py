@@ -27,6 +27,7 @@ from gym_legged.go1.residual import (
     residual_path,
     sb3_actor_layers,
     schedule,
+    valid_scale,
 )
 from gym_legged.go1.skills import SKILL_COMMAND_RANGES, check_skill
 
@@ -172,7 +173,7 @@ class ResidualTrainEnv(VecEnv):
 
 
 def _check_scale(scale) -> float:
-    if not isinstance(scale, (int, float)) or not 0.0 < scale <= 1.0:
+    if not valid_scale(scale):
         raise ValueError(f"residual_scale must be in (0, 1] action units, got {scale!r}")
     return float(scale)
 
