@@ -131,12 +131,15 @@ def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
     from gym_legged.go1.residual_train import ResidualTrainEnv, train
 
     work, out = tmp_path / "work", tmp_path / "out"
-    first = train("turn_left", work, out_dir=out, steps=256, num_envs=4, threads=1, checkpoint_every=128)
+    first = train("turn_left", work, out_dir=out, steps=256, num_envs=4, threads=1, checkpoint_every=128, gamma=0.99)
     assert first["steps"] == 256 and (work / "turn_left" / "model.zip").exists()
     second = train("turn_left", work, out_dir=out, steps=512, num_envs=4, threads=1, checkpoint_every=128)
     assert second["steps"] == 512  # resumed from 256, not restarted
     mlp = ResidualMLP.load(out / "turn_left.npz")
     assert mlp.meta["steps"] == 512 and mlp.meta["gait_params"]["period"] > 0
+    # The resumed run keeps the discount it was started with, for PPO and the reward normalizer.
+    assert mlp.meta["gamma"] == 0.99
+    assert PPO.load(str(work / "turn_left" / "model.zip"), device="cpu").gamma == 0.99
     # The numpy actor is SB3's deterministic policy on the normalized features.
     env = ResidualTrainEnv("turn_left", num_envs=4, num_threads=1)
     venv = VecNormalize.load(str(work / "turn_left" / "vecnormalize.pkl"), env)
@@ -147,6 +150,8 @@ def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
     env.close()
     with pytest.raises(ValueError, match="steps and num_envs must be positive"):
         train("turn_left", work, out_dir=out, steps=0)
+    with pytest.raises(ValueError, match=r"gamma \(PPO's discount\) must be in \(0, 1\), got 1.0"):
+        train("turn_left", tmp_path / "w1", out_dir=out, steps=128, gamma=1.0)
     with pytest.raises(ValueError, match="unknown skill 'gallop'"):
         train("gallop", work, out_dir=out)
 

@@ -215,7 +215,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           seed: int = 0, randomization: str = "shifted", threads: int | None = None,
           checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0,
           init_from: Path | None = None, critic_warmup: int = 131_072,
-          residual_scale: float = RESIDUAL_SCALE) -> dict:  # fmt: skip
+          residual_scale: float = RESIDUAL_SCALE, gamma: float = 0.98) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -243,6 +243,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     check_skill(skill)
     if steps < 1 or num_envs < 1:
         raise ValueError(f"steps and num_envs must be positive, got {steps=} {num_envs=}")
+    if not 0.0 < gamma < 1.0:
+        raise ValueError(f"gamma (PPO's discount) must be in (0, 1), got {gamma!r}; the default is 0.98")
     torch.set_num_threads(threads or 1)
     ckpt = Path(work_dir) / skill
     ckpt.mkdir(parents=True, exist_ok=True)
@@ -253,6 +255,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     if resuming:  # checkpoints from before recipe.json were all trained at the default scale
         recipe = json.loads(recipe_file.read_text()) if recipe_file.exists() else {}
         residual_scale = recipe.get("residual_scale", RESIDUAL_SCALE)
+        gamma = recipe.get("gamma", 0.98)
     env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
                            push_interval=push_interval, residual_scale=residual_scale)  # fmt: skip
     residual_scale = env.residual_scale
@@ -263,14 +266,14 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         done_steps = model.num_timesteps
         env.seed_base = seed + done_steps  # a resumed run draws new robots, not the first run's again
     else:
-        venv = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=0.98)
+        venv = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=gamma)
         model = PPO("MlpPolicy", venv, n_steps=32, batch_size=min(1024, 32 * num_envs), n_epochs=5,
-                    learning_rate=3e-4, gamma=0.98, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
+                    learning_rate=3e-4, gamma=gamma, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
                     max_grad_norm=1.0, seed=seed, device=device,
                     policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
                                    "activation_fn": torch.nn.Tanh})  # fmt: skip
         done_steps = 0
-        recipe_file.write_text(json.dumps({"residual_scale": residual_scale}))
+        recipe_file.write_text(json.dumps({"residual_scale": residual_scale, "gamma": gamma}))
         init_file.unlink(missing_ok=True)  # a record left by an earlier run of this folder
         if init_from is not None:
             mlp = ResidualMLP.load(init_from)
@@ -323,7 +326,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     seconds = time.perf_counter() - start
     total = int(model.num_timesteps) + (init["steps"] if init else 0)
     meta = {"skill": skill, "steps": total, "num_envs": num_envs, "randomization": randomization,
-            "seed": seed, "residual_scale": residual_scale, "push_interval": push_interval,
+            "seed": seed, "residual_scale": residual_scale, "gamma": gamma, "push_interval": push_interval,
             "gait_params": dataclasses.asdict(env.expert.params)}  # fmt: skip
     if init:
         meta["init_from"] = init
