@@ -102,7 +102,8 @@ def _train_experts(args: argparse.Namespace) -> int:
                                     threads=args.threads, device=args.device,
                                     push_interval=args.push_interval,
                                     init_from=_init_from(args.init_from, skill),
-                                    residual_scale=args.residual_scale, gamma=args.gamma)  # fmt: skip
+                                    residual_scale=args.residual_scale, gamma=args.gamma,
+                                    tracking_weight=args.tracking_weight)  # fmt: skip
             print(f"{skill}: {result['steps']:,} env steps, {result['seconds_this_run']:.0f} s this run -> "
                   f"{result['out']}")  # fmt: skip
         return 0
@@ -228,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "another scale is rescaled to start the same")  # fmt: skip
     tr.add_argument("--gamma", type=float, default=0.98, help="residual: PPO's discount (default 0.98, a 1 s "
                     "horizon at 50 Hz); a resumed run keeps its checkpoint's")  # fmt: skip
+    tr.add_argument("--tracking-weight", type=float, default=1.0, help="residual: weight of the reward's tracking "
+                    "terms against the rest (default 1); a resumed run keeps its checkpoint's")  # fmt: skip
     tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "

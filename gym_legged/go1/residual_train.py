@@ -35,8 +35,11 @@ __all__ = ["ResidualTrainEnv", "reward", "train"]
 
 
 def reward(skill: str, command: np.ndarray, info: dict, stance: np.ndarray, residual: np.ndarray,
-           last_residual: np.ndarray, fell: np.ndarray) -> np.ndarray:  # fmt: skip
-    """Per-robot reward of one control step (see the module docstring)."""
+           last_residual: np.ndarray, fell: np.ndarray, tracking_weight: float = 1.0) -> np.ndarray:  # fmt: skip
+    """Per-robot reward of one control step (see the module docstring).
+
+    ``tracking_weight`` multiplies the tracking terms (on the skill's axis) against the rest.
+    """
     v, w = info["base_lin_vel"], info["base_ang_vel"]
     if skill.startswith("turn"):
         c, y = command[:, 2], w[:, 2]
@@ -45,7 +48,7 @@ def reward(skill: str, command: np.ndarray, info: dict, stance: np.ndarray, resi
         c, y = command[:, 0], v[:, 0]
         off = (v[:, 1] - command[:, 1]) ** 2 / 0.01 + (w[:, 2] - command[:, 2]) ** 2 / 0.04
     rel = np.abs(c - y) / np.maximum(np.abs(c), 1e-3)
-    r = np.exp(-((rel / 0.25) ** 2)) + 0.5 * np.exp(-((rel / 0.75) ** 2)) + 0.5 * np.exp(-off)
+    r = tracking_weight * (np.exp(-((rel / 0.25) ** 2)) + 0.5 * np.exp(-((rel / 0.75) ** 2))) + 0.5 * np.exp(-off)
     r += 0.3 * (info["foot_contacts"] == stance).mean(1)
     r -= 0.05 * (w[:, :2] ** 2).sum(1)
     r -= 0.02 * (residual**2).sum(1) + 0.05 * ((residual - last_residual) ** 2).sum(1)
@@ -71,7 +74,8 @@ class ResidualTrainEnv(VecEnv):
 
     def __init__(self, skill: str, num_envs: int = 128, randomization: str = "shifted", episode_s: float = 10.0,
                  seed: int = 0, num_threads: int | None = None, command_interval: tuple[float, float] = (1.0, 4.0),
-                 push_interval: float | None = 2.0, residual_scale: float = RESIDUAL_SCALE) -> None:  # fmt: skip
+                 push_interval: float | None = 2.0, residual_scale: float = RESIDUAL_SCALE,
+                 tracking_weight: float = 1.0) -> None:  # fmt: skip
         import gymnasium as gym
         from gymnasium import spaces
 
@@ -86,6 +90,9 @@ class ResidualTrainEnv(VecEnv):
                                 push_interval=push_interval)  # fmt: skip
         self.expert = GaitExpert(skill, trained_params(skill))
         self.residual_scale = _check_scale(residual_scale)
+        if not (isinstance(tracking_weight, (int, float)) and tracking_weight > 0):
+            raise ValueError(f"tracking_weight must be a positive number, got {tracking_weight!r}; the default is 1")
+        self.tracking_weight = float(tracking_weight)
         obs_space = spaces.Box(-np.inf, np.inf, shape=(FEATURES,), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
         self.render_mode = None
@@ -121,7 +128,7 @@ class ResidualTrainEnv(VecEnv):
         command = self._obs["goal"].astype(np.float64)
         action = np.clip(self._base + self.residual_scale * res, -1.0, 1.0)
         obs, _, term, trunc, info = self.env.step(action)
-        rew = reward(self.skill, command, info, stance, res, self._last_res, term)
+        rew = reward(self.skill, command, info, stance, res, self._last_res, term, self.tracking_weight)
         self._last_res = res.copy()
         done = term | trunc
         self.episode_returns += rew
@@ -215,7 +222,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           seed: int = 0, randomization: str = "shifted", threads: int | None = None,
           checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0,
           init_from: Path | None = None, critic_warmup: int = 131_072,
-          residual_scale: float = RESIDUAL_SCALE, gamma: float = 0.98) -> dict:  # fmt: skip
+          residual_scale: float = RESIDUAL_SCALE, gamma: float = 0.98,
+          tracking_weight: float = 1.0) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -256,8 +264,10 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         recipe = json.loads(recipe_file.read_text()) if recipe_file.exists() else {}
         residual_scale = recipe.get("residual_scale", RESIDUAL_SCALE)
         gamma = recipe.get("gamma", 0.98)
+        tracking_weight = recipe.get("tracking_weight", 1.0)
     env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
-                           push_interval=push_interval, residual_scale=residual_scale)  # fmt: skip
+                           push_interval=push_interval, residual_scale=residual_scale,
+                           tracking_weight=tracking_weight)  # fmt: skip
     residual_scale = env.residual_scale
     if resuming:
         venv = VecNormalize.load(str(norm_file), env)
@@ -273,7 +283,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
                     policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
                                    "activation_fn": torch.nn.Tanh})  # fmt: skip
         done_steps = 0
-        recipe_file.write_text(json.dumps({"residual_scale": residual_scale, "gamma": gamma}))
+        recipe_file.write_text(json.dumps({"residual_scale": residual_scale, "gamma": gamma,
+                                           "tracking_weight": tracking_weight}))  # fmt: skip
         init_file.unlink(missing_ok=True)  # a record left by an earlier run of this folder
         if init_from is not None:
             mlp = ResidualMLP.load(init_from)
@@ -326,7 +337,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     seconds = time.perf_counter() - start
     total = int(model.num_timesteps) + (init["steps"] if init else 0)
     meta = {"skill": skill, "steps": total, "num_envs": num_envs, "randomization": randomization,
-            "seed": seed, "residual_scale": residual_scale, "gamma": gamma, "push_interval": push_interval,
+            "seed": seed, "residual_scale": residual_scale, "gamma": gamma, "tracking_weight": tracking_weight,
+            "push_interval": push_interval,
             "gait_params": dataclasses.asdict(env.expert.params)}  # fmt: skip
     if init:
         meta["init_from"] = init
