@@ -198,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
 
     from gym_legged.go1.experts import RESIDUAL_DIR, TRAINED_PARAMS
-    from gym_legged.go1.residual import RESIDUAL_SCALE
+    from gym_legged.go1.residual import GAMMA, RESIDUAL_SCALE
     from gym_legged.go1.skills import SKILLS
 
     tr = sub.add_parser(
@@ -227,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--residual-scale", type=float, default=RESIDUAL_SCALE,
                     help=f"residual: its range in action units (default {RESIDUAL_SCALE}); a warm start from "
                     "another scale is rescaled to start the same")  # fmt: skip
-    tr.add_argument("--gamma", type=float, default=0.98, help="residual: PPO's discount (default 0.98, a 1 s "
+    tr.add_argument("--gamma", type=float, default=GAMMA, help=f"residual: PPO's discount (default {GAMMA}, a 1 s "
                     "horizon at 50 Hz); a resumed run keeps its checkpoint's")  # fmt: skip
     tr.add_argument("--tracking-weight", type=float, default=1.0, help="residual: weight of the reward's tracking "
                     "terms against the rest (default 1); a resumed run keeps its checkpoint's")  # fmt: skip

@@ -42,6 +42,7 @@ from gym_legged.go1.skills import check_skill
 from gym_legged.policy import LocomotionPolicy
 
 __all__ = [
+    "GAMMA",
     "RESIDUAL_DIR",
     "RESIDUAL_SCALE",
     "ResidualExpert",
@@ -56,6 +57,9 @@ __all__ = [
 #: The residual's default range in action units (the env's action scale makes one unit
 #: 0.5 rad); each residual file records the one it was trained with.
 RESIDUAL_SCALE = 0.3
+#: PPO's default discount in training a residual: a horizon of about 1 s at 50 Hz; each
+#: residual file trained since it became an option records its own.
+GAMMA = 0.98
 
 
 def valid_scale(scale) -> bool:

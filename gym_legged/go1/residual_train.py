@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert, trained_params
 from gym_legged.go1.residual import (
     FEATURES,
+    GAMMA,
     RESIDUAL_SCALE,
     ResidualMLP,
     features,
@@ -222,7 +223,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           seed: int = 0, randomization: str = "shifted", threads: int | None = None,
           checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0,
           init_from: Path | None = None, critic_warmup: int = 131_072,
-          residual_scale: float = RESIDUAL_SCALE, gamma: float = 0.98,
+          residual_scale: float = RESIDUAL_SCALE, gamma: float = GAMMA,
           tracking_weight: float = 1.0) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
@@ -252,7 +253,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     if steps < 1 or num_envs < 1:
         raise ValueError(f"steps and num_envs must be positive, got {steps=} {num_envs=}")
     if not 0.0 < gamma < 1.0:
-        raise ValueError(f"gamma (PPO's discount) must be in (0, 1), got {gamma!r}; the default is 0.98")
+        raise ValueError(f"gamma (PPO's discount) must be in (0, 1), got {gamma!r}; the default is {GAMMA}")
     torch.set_num_threads(threads or 1)
     ckpt = Path(work_dir) / skill
     ckpt.mkdir(parents=True, exist_ok=True)
@@ -263,7 +264,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     if resuming:  # checkpoints from before recipe.json were all trained at the default scale
         recipe = json.loads(recipe_file.read_text()) if recipe_file.exists() else {}
         residual_scale = recipe.get("residual_scale", RESIDUAL_SCALE)
-        gamma = recipe.get("gamma", 0.98)
+        gamma = recipe.get("gamma", GAMMA)
         tracking_weight = recipe.get("tracking_weight", 1.0)
     env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
                            push_interval=push_interval, residual_scale=residual_scale,
