@@ -198,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
 
     from gym_legged.go1.experts import RESIDUAL_DIR, TRAINED_PARAMS
-    from gym_legged.go1.residual import GAMMA, RESIDUAL_SCALE
+    from gym_legged.go1.residual import GAMMA, RESIDUAL_SCALE, TRACKING_WEIGHT
     from gym_legged.go1.skills import SKILLS
 
     tr = sub.add_parser(
@@ -229,8 +229,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "another scale is rescaled to start the same")  # fmt: skip
     tr.add_argument("--gamma", type=float, default=GAMMA, help=f"residual: PPO's discount (default {GAMMA}, a 1 s "
                     "horizon at 50 Hz); a resumed run keeps its checkpoint's")  # fmt: skip
-    tr.add_argument("--tracking-weight", type=float, default=1.0, help="residual: weight of the reward's tracking "
-                    "terms against the rest (default 1); a resumed run keeps its checkpoint's")  # fmt: skip
+    tr.add_argument("--tracking-weight", type=float, default=TRACKING_WEIGHT,
+                    help=f"residual: weight of the reward's tracking terms against the rest (default "
+                    f"{TRACKING_WEIGHT}); a resumed run keeps its checkpoint's")  # fmt: skip
     tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "

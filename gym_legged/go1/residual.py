@@ -45,6 +45,7 @@ __all__ = [
     "GAMMA",
     "RESIDUAL_DIR",
     "RESIDUAL_SCALE",
+    "TRACKING_WEIGHT",
     "ResidualExpert",
     "ResidualMLP",
     "features",
@@ -60,6 +61,9 @@ RESIDUAL_SCALE = 0.3
 #: PPO's default discount in training a residual: a horizon of about 1 s at 50 Hz; each
 #: residual file trained since it became an option records its own.
 GAMMA = 0.98
+#: The default weight of the training reward's tracking terms against the rest; each
+#: residual file trained since it became an option records its own.
+TRACKING_WEIGHT = 1.0
 
 
 def valid_scale(scale) -> bool:

@@ -23,6 +23,7 @@ from gym_legged.go1.residual import (
     FEATURES,
     GAMMA,
     RESIDUAL_SCALE,
+    TRACKING_WEIGHT,
     ResidualMLP,
     features,
     residual_path,
@@ -36,7 +37,8 @@ __all__ = ["ResidualTrainEnv", "reward", "train"]
 
 
 def reward(skill: str, command: np.ndarray, info: dict, stance: np.ndarray, residual: np.ndarray,
-           last_residual: np.ndarray, fell: np.ndarray, tracking_weight: float = 1.0) -> np.ndarray:  # fmt: skip
+           last_residual: np.ndarray, fell: np.ndarray,
+           tracking_weight: float = TRACKING_WEIGHT) -> np.ndarray:  # fmt: skip
     """Per-robot reward of one control step (see the module docstring).
 
     ``tracking_weight`` multiplies the tracking terms (on the skill's axis) against the rest.
@@ -76,7 +78,7 @@ class ResidualTrainEnv(VecEnv):
     def __init__(self, skill: str, num_envs: int = 128, randomization: str = "shifted", episode_s: float = 10.0,
                  seed: int = 0, num_threads: int | None = None, command_interval: tuple[float, float] = (1.0, 4.0),
                  push_interval: float | None = 2.0, residual_scale: float = RESIDUAL_SCALE,
-                 tracking_weight: float = 1.0) -> None:  # fmt: skip
+                 tracking_weight: float = TRACKING_WEIGHT) -> None:  # fmt: skip
         import gymnasium as gym
         from gymnasium import spaces
 
@@ -92,7 +94,9 @@ class ResidualTrainEnv(VecEnv):
         self.expert = GaitExpert(skill, trained_params(skill))
         self.residual_scale = _check_scale(residual_scale)
         if not (isinstance(tracking_weight, (int, float)) and tracking_weight > 0):
-            raise ValueError(f"tracking_weight must be a positive number, got {tracking_weight!r}; the default is 1")
+            raise ValueError(
+                f"tracking_weight must be a positive number, got {tracking_weight!r}; the default is {TRACKING_WEIGHT}"
+            )
         self.tracking_weight = float(tracking_weight)
         obs_space = spaces.Box(-np.inf, np.inf, shape=(FEATURES,), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
@@ -224,7 +228,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0,
           init_from: Path | None = None, critic_warmup: int = 131_072,
           residual_scale: float = RESIDUAL_SCALE, gamma: float = GAMMA,
-          tracking_weight: float = 1.0) -> dict:  # fmt: skip
+          tracking_weight: float = TRACKING_WEIGHT) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -265,7 +269,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         recipe = json.loads(recipe_file.read_text()) if recipe_file.exists() else {}
         residual_scale = recipe.get("residual_scale", RESIDUAL_SCALE)
         gamma = recipe.get("gamma", GAMMA)
-        tracking_weight = recipe.get("tracking_weight", 1.0)
+        tracking_weight = recipe.get("tracking_weight", TRACKING_WEIGHT)
     env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
                            push_interval=push_interval, residual_scale=residual_scale,
                            tracking_weight=tracking_weight)  # fmt: skip
