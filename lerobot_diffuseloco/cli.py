@@ -87,6 +87,28 @@ def _init_from(folder: str | None, skill: str) -> Path | None:
     return path
 
 
+def _ensemble_residuals(args: argparse.Namespace) -> int:
+    from gym_legged.go1.residual import ResidualEnsemble, ResidualMLP, residual_path
+
+    out = Path(args.out)
+    if args.unpack is not None:
+        if args.members:
+            raise ValueError("--unpack takes one ensemble file and no member files; pass one or the other")
+        ens = ResidualEnsemble.load(Path(args.unpack))
+        for k, m in enumerate(ens.members):
+            path = m.save(residual_path(ens.meta["skill"], out / f"m{k}"))
+            print(f"member {k} ({m.digest[:8]}, {m.meta.get('steps', 0):,} steps) -> {path}")
+        return 0
+    if len(args.members) < 2:
+        raise ValueError(f"an ensemble needs at least two residual files, got {len(args.members)}")
+    members = [ResidualMLP.load(Path(m)) for m in args.members]  # an ensemble file is refused: one level only
+    ens = ResidualEnsemble(members, sources=[str(m) for m in args.members])
+    ens.save(out)
+    print(f"{ens.meta.get('skill', '?')}: {len(members)} residuals ({', '.join(m.digest[:8] for m in members)}) "
+          f"-> {out}")  # fmt: skip
+    return 0
+
+
 def _train_experts(args: argparse.Namespace) -> int:
     from gym_legged.go1 import tune
     from gym_legged.go1.skills import check_skill
@@ -239,6 +261,18 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--init-from", default=None, metavar="DIR", help="residual: warm-start new runs from the "
                     "residuals in DIR (e.g. the shipped folder); --steps then counts the new steps only")  # fmt: skip
     tr.set_defaults(func=_train_experts)
+
+    en = sub.add_parser(
+        "ensemble-residuals",
+        help="several trained residuals of one skill in one file, their outputs averaged (docs/experts.md); "
+        "--unpack writes an ensemble's members back out",
+    )
+    en.add_argument("members", nargs="*", metavar="NPZ", help="two or more residual files of the same skill, scale "
+                    "and gait parameters (written by train-experts)")  # fmt: skip
+    en.add_argument("--out", required=True, help="the ensemble's file (e.g. gym_legged/go1/residuals/<skill>.npz); "
+                    "with --unpack a folder: member k goes to OUT/m<k>/<skill>.npz, for --init-from")  # fmt: skip
+    en.add_argument("--unpack", default=None, metavar="NPZ", help="an ensemble's file to write the members of")
+    en.set_defaults(func=_ensemble_residuals)
 
     from lerobot_diffuseloco.evaluation import CONDITIONS, DEFAULT_ENV, DEFAULT_TRIALS, POLICY_SPECS, TASKS
 

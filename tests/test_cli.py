@@ -5,8 +5,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from gym_legged.go1.experts import RESIDUAL_DIR
 from gym_legged.go1.residual import ResidualMLP
 from lerobot_diffuseloco.cli import main
 
@@ -58,6 +60,37 @@ def test_console_script_is_installed():
     script = Path(sys.executable).parent / "diffuseloco"
     proc = subprocess.run([str(script), "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "demo" in proc.stdout
+
+
+def test_ensemble_residuals_writes_one_file_of_its_members(tmp_path, capsys):
+    from gym_legged.go1.residual import ResidualEnsemble, load_residual
+
+    shipped = Path(RESIDUAL_DIR) / "trot.npz"
+    other = tmp_path / "other.npz"
+    second = ResidualMLP.load(shipped)
+    second.weights[-1] = second.weights[-1] * 0.5
+    second.save(other)
+    out = tmp_path / "ens" / "trot.npz"
+    assert main(["ensemble-residuals", str(shipped), str(other), "--out", str(out)]) == 0
+    assert "trot: 2 residuals" in capsys.readouterr().out
+    ens = load_residual(out)
+    assert isinstance(ens, ResidualEnsemble) and [m["file"] for m in ens.meta["members"]] == [str(shipped), str(other)]
+    assert ens.members[0].digest == ResidualMLP.load(shipped).digest
+    pace = tmp_path / "pace.npz"
+    second.meta["skill"] = "pace"
+    second.save(pace)
+    assert main(["ensemble-residuals", str(shipped), str(pace), "--out", str(tmp_path / "bad.npz")]) == 2
+    assert "members differ in 'skill'" in capsys.readouterr().err and not (tmp_path / "bad.npz").exists()
+    assert main(["ensemble-residuals", str(out), str(other), "--out", str(tmp_path / "nested.npz")]) == 2
+    assert "is an ensemble of 2 residuals, not a single one" in capsys.readouterr().err
+    # Unpacked, each member is a residual again, in the layout --init-from reads.
+    assert main(["ensemble-residuals", "--unpack", str(out), "--out", str(tmp_path / "members")]) == 0
+    assert "member 1" in capsys.readouterr().out
+    for k, source in enumerate((shipped, other)):
+        back = ResidualMLP.load(tmp_path / "members" / f"m{k}" / "trot.npz")
+        np.testing.assert_array_equal(back.weights[-1], ResidualMLP.load(source).weights[-1])
+    assert main(["ensemble-residuals", str(shipped), "--out", str(tmp_path / "one.npz")]) == 2
+    assert "needs at least two residual files, got 1" in capsys.readouterr().err
 
 
 def test_lerobot_discovers_the_distribution():

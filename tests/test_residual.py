@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert, make_expert
-from gym_legged.go1.residual import FEATURES, ResidualExpert, ResidualMLP, features
+from gym_legged.go1.residual import FEATURES, ResidualEnsemble, ResidualExpert, ResidualMLP, features, load_residual
 from gym_legged.go1.skills import SKILLS
 
 
@@ -50,6 +50,48 @@ def test_residual_round_trips_and_adds_a_bounded_correction(tmp_path):
         a, base = policy.act(_obs()), gait.act(_obs())
         assert a.shape == (3, 12) and a.dtype == np.float32
         assert 0 < np.abs(a - base).max() <= 0.3 + 1e-6
+
+
+def test_ensemble_averages_its_members_round_trips_and_records_them(tmp_path):
+    meta = {"skill": "trot", "residual_scale": 0.3, "steps": 100}
+    a = ResidualMLP.load(_tiny_mlp(meta, seed=1).save(tmp_path / "a.npz"))
+    b = ResidualMLP.load(_tiny_mlp(meta | {"steps": 50, "gamma": 0.99}, seed=2).save(tmp_path / "b.npz"))
+    ens = ResidualEnsemble([a, b], sources=["a.npz", "b.npz"])
+    loaded = load_residual(ens.save(tmp_path / "e.npz"))
+    assert isinstance(loaded, ResidualEnsemble) and len(loaded.digest) == 64
+    assert loaded.digest not in (a.digest, b.digest)
+    x = np.random.default_rng(3).normal(size=(5, FEATURES)).astype(np.float32)
+    np.testing.assert_allclose(loaded(x), (a(x) + b(x)) / 2, atol=1e-6)
+    assert not np.allclose(a(x), b(x))  # two different members, so the mean is not either one
+    assert loaded.meta["skill"] == "trot" and loaded.meta["residual_scale"] == 0.3 and loaded.meta["steps"] == 150
+    assert [(m["file"], m["sha256"], m["meta"]["steps"]) for m in loaded.meta["members"]] == [
+        ("a.npz", a.digest, 100), ("b.npz", b.digest, 50)]  # fmt: skip
+    assert [m.digest for m in loaded.members] == [a.digest, b.digest]
+    assert isinstance(load_residual(tmp_path / "a.npz"), ResidualMLP)
+    # The expert takes it like one residual: the gait's action plus scale times the mean.
+    policy, gait = ResidualExpert("trot", loaded), GaitExpert("trot", make_expert("trot", residual=False).params)
+    policy.reset(3)
+    gait.reset(3)
+    single = ResidualExpert("trot", a)
+    single.reset(3)
+    a_ens, a_one, base = policy.act(_obs()), single.act(_obs()), gait.act(_obs())
+    assert 0 < np.abs(a_ens - base).max() <= 0.3 + 1e-6 and not np.allclose(a_ens, a_one)
+
+
+def test_ensemble_errors_name_the_problem(tmp_path):
+    a = _tiny_mlp({"skill": "trot"}, seed=1)
+    path = ResidualEnsemble([a, _tiny_mlp({"skill": "trot"}, seed=2)]).save(tmp_path / "e.npz")
+    with pytest.raises(ValueError, match="is an ensemble of 2 residuals, not a single one; load it with load_residual"):
+        ResidualMLP.load(path)
+    with pytest.raises(ValueError, match="an ensemble needs at least two ResidualMLP members, got 1"):
+        ResidualEnsemble([a])
+    with pytest.raises(ValueError, match=r"members differ in 'residual_scale' \(\[0.3, 0.45\]\)"):
+        ResidualEnsemble([a, _tiny_mlp({"skill": "trot", "residual_scale": 0.45})])
+    with pytest.raises(ValueError, match="members differ in 'skill'"):
+        ResidualEnsemble([a, _tiny_mlp({"skill": "pace"})])
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="is not a readable residual"):
+        load_residual(tmp_path / "bad.npz")
 
 
 def test_each_residual_applies_the_scale_it_was_trained_with():
@@ -168,7 +210,10 @@ def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
 def test_warm_start_copies_the_actor_holds_it_through_the_critic_warmup_and_records_it(tmp_path):
     from gym_legged.go1.residual_train import train
 
-    shipped = RESIDUAL_DIR / "turn_left.npz"
+    shipped = load_residual(RESIDUAL_DIR / "turn_left.npz")
+    if isinstance(shipped, ResidualEnsemble):  # a warm start takes one residual: the ensemble's first member
+        shipped = shipped.members[0]
+    shipped = shipped.save(tmp_path / "m0" / "turn_left.npz")
     src = ResidualMLP.load(shipped)
     work, out = tmp_path / "work", tmp_path / "out"
     train("turn_left", work, out_dir=out, steps=128, num_envs=4, threads=1, init_from=shipped, critic_warmup=10**9)
@@ -201,3 +246,8 @@ def test_warm_start_copies_the_actor_holds_it_through_the_critic_warmup_and_reco
     _tiny_mlp().save(odd)
     with pytest.raises(ValueError, match="cannot warm-start from a residual with layers"):
         train("trot", tmp_path / "w2", out_dir=out, steps=128, num_envs=4, threads=1, init_from=odd)
+    # An ensemble is not one actor to start from: refused before anything is written.
+    ens = ResidualEnsemble([_tiny_mlp(seed=1), _tiny_mlp(seed=2)]).save(tmp_path / "ens.npz")
+    with pytest.raises(ValueError, match="is an ensemble of 2 residuals, not a single one"):
+        train("trot", tmp_path / "w5", out_dir=out, steps=128, num_envs=4, threads=1, init_from=ens)
+    assert not (tmp_path / "w5").exists()

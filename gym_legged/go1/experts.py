@@ -265,9 +265,9 @@ def make_expert(skill: str, residual: bool = True) -> LocomotionPolicy:
     """
     gait = GaitExpert(skill, trained_params(skill))
     if residual:
-        from gym_legged.go1.residual import ResidualExpert, ResidualMLP, residual_path
+        from gym_legged.go1.residual import ResidualExpert, load_residual, residual_path
 
         path = residual_path(skill)
         if path.exists():
-            return ResidualExpert(skill, ResidualMLP.load(path), gait)
+            return ResidualExpert(skill, load_residual(path), gait)
     return gait

@@ -23,7 +23,9 @@ fall penalty.
 
 The trained residual ships as a small ``.npz`` (weights and the observation normalizer)
 in ``gym_legged/go1/residuals/``; :class:`ResidualExpert` runs it in numpy, so an expert
-needs neither torch nor stable-baselines3 at run time.
+needs neither torch nor stable-baselines3 at run time. A skill's file may instead hold a
+:class:`ResidualEnsemble` (several residuals trained apart, their outputs averaged;
+``diffuseloco ensemble-residuals`` writes one); :func:`load_residual` reads either.
 
     .venv/bin/diffuseloco train-experts --skills trot pace turn_left turn_right
 """
@@ -46,9 +48,11 @@ __all__ = [
     "RESIDUAL_DIR",
     "RESIDUAL_SCALE",
     "TRACKING_WEIGHT",
+    "ResidualEnsemble",
     "ResidualExpert",
     "ResidualMLP",
     "features",
+    "load_residual",
     "residual_path",
     "sb3_actor_layers",
     "schedule",
@@ -132,25 +136,42 @@ class ResidualMLP:
             h = np.tanh(h @ w.T + b)
         return np.clip(h @ self.weights[-1].T + self.biases[-1], -1.0, 1.0)
 
-    def save(self, path: Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+    def arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
+        """The arrays of the saved file (keys prefixed by ``prefix``), all but ``meta``."""
         arrays = {f"w{i}": w for i, w in enumerate(self.weights)} | {f"b{i}": b for i, b in enumerate(self.biases)}
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, obs_mean=self.obs_mean, obs_var=self.obs_var, clip_obs=np.float32(self.clip_obs),
-                 meta=np.array(json.dumps(self.meta)), **arrays)  # fmt: skip
-        tmp.replace(path)
-        return path
+        arrays |= {"obs_mean": self.obs_mean, "obs_var": self.obs_var, "clip_obs": np.float32(self.clip_obs)}
+        return {prefix + k: v for k, v in arrays.items()}
+
+    @classmethod
+    def from_arrays(cls, z, prefix: str = "", meta: dict | None = None) -> ResidualMLP:
+        """The inverse of :meth:`arrays`: ``z`` maps the (prefixed) keys to arrays."""
+        keys = [k[len(prefix) :] for k in z.keys() if k.startswith(prefix)]
+        n = sum(1 for k in keys if k.startswith("w"))
+        return cls([z[f"{prefix}w{i}"] for i in range(n)], [z[f"{prefix}b{i}"] for i in range(n)],
+                   z[f"{prefix}obs_mean"], z[f"{prefix}obs_var"], float(z[f"{prefix}clip_obs"]), meta)  # fmt: skip
+
+    def save(self, path: Path) -> Path:
+        return _save_npz(path, self.arrays(), self.meta)
 
     @classmethod
     def load(cls, path: Path) -> ResidualMLP:
-        """Load a saved residual; ``digest`` is the file's sha256 (datasets record which residual made them)."""
+        """Load a saved residual; ``digest`` is the file's sha256 (datasets record which residual made them).
+
+        An ensemble's file (:class:`ResidualEnsemble`) is refused: :func:`load_residual`
+        reads both kinds.
+        """
         path = Path(path)
         try:
             with np.load(path) as z:
-                n = sum(1 for k in z.files if k.startswith("w"))
-                mlp = cls([z[f"w{i}"] for i in range(n)], [z[f"b{i}"] for i in range(n)], z["obs_mean"],
-                          z["obs_var"], float(z["clip_obs"]), json.loads(str(z["meta"])))  # fmt: skip
+                if "members" in z.files:
+                    raise _EnsembleFile(int(z["members"]))
+                mlp = cls.from_arrays(z, meta=json.loads(str(z["meta"])))
+        except _EnsembleFile as e:
+            raise ValueError(
+                f"{str(path)!r} is an ensemble of {e.args[0]} residuals, not a single one; load it with "
+                f"load_residual, or write its members out with diffuseloco ensemble-residuals --unpack "
+                f"{str(path)!r} --out DIR and use one of them (DIR/m<k>/<skill>.npz)"
+            ) from None
         except (OSError, KeyError, ValueError) as e:
             raise ValueError(
                 f"{str(path)!r} is not a readable residual ({e}); retrain it with diffuseloco train-experts"
@@ -168,10 +189,107 @@ class ResidualMLP:
         return cls(w, b, rms.mean, rms.var, vec_normalize.clip_obs, meta)
 
 
+class _EnsembleFile(Exception):
+    pass
+
+
+def _save_npz(path: Path, arrays: dict[str, np.ndarray], meta: dict, **extra) -> Path:
+    """Write ``arrays`` and ``meta`` (as JSON) to ``path`` atomically (a temporary file, then a rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, meta=np.array(json.dumps(meta)), **arrays, **extra)
+    tmp.replace(path)
+    return path
+
+
+class ResidualEnsemble:
+    """Several residuals of one skill, their outputs averaged.
+
+    Each member is a :class:`ResidualMLP` (its output clipped to [-1, 1] as always);
+    the ensemble's output is their mean, so it stays in [-1, 1] and :class:`ResidualExpert`
+    takes it in place of a single residual. The members must share the skill, the
+    residual scale and the gait parameters they were trained on. Averaging members
+    trained apart smooths what each adds on its own to the sensor noise (see
+    docs/experts.md). ``meta`` holds the shared entries, ``steps`` (the members' env
+    steps, summed) and ``members`` (each one's file name, sha256 and ``meta``).
+    """
+
+    #: The entries the members must agree on, and the ensemble's meta repeats.
+    SHARED = ("skill", "residual_scale", "gait_params")
+
+    def __init__(self, members, meta: dict | None = None, sources: list[str] | None = None) -> None:
+        members = list(members)
+        if len(members) < 2 or not all(isinstance(m, ResidualMLP) for m in members):
+            raise ValueError(f"an ensemble needs at least two ResidualMLP members, got {len(members)}")
+        for key in self.SHARED:
+            values = [m.meta.get(key, RESIDUAL_SCALE if key == "residual_scale" else None) for m in members]
+            if any(v != values[0] for v in values[1:]):
+                raise ValueError(
+                    f"the ensemble's members differ in {key!r} ({values}); every member must be trained for the "
+                    f"same skill, at the same residual scale, on the same gait parameters"
+                )
+        self.members = members
+        first = members[0].meta
+        self.meta = {k: first[k] for k in self.SHARED if k in first}
+        self.meta["steps"] = int(sum(m.meta.get("steps", 0) for m in members))
+        sources = list(sources) if sources is not None else [None] * len(members)
+        if len(sources) != len(members):
+            raise ValueError(f"{len(sources)} sources for {len(members)} members")
+        self.meta["members"] = [{"file": f, "sha256": m.digest, "meta": m.meta} for f, m in zip(sources, members)]
+        self.meta |= dict(meta or {})
+        self.digest: str | None = None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return np.mean([m(x) for m in self.members], axis=0)
+
+    def save(self, path: Path) -> Path:
+        arrays = {}
+        for k, m in enumerate(self.members):
+            arrays |= m.arrays(prefix=f"m{k}_")
+        return _save_npz(path, arrays, self.meta, members=np.int64(len(self.members)))
+
+    @classmethod
+    def load(cls, path: Path) -> ResidualEnsemble:
+        """Load a saved ensemble; ``digest`` is the file's sha256, each member's that of the file it came from."""
+        path = Path(path)
+        try:
+            with np.load(path) as z:
+                meta = json.loads(str(z["meta"]))
+                entries = meta["members"]
+                if len(entries) != int(z["members"]):
+                    raise ValueError(f"{int(z['members'])} members stored, {len(entries)} described")
+                members = []
+                for k, entry in enumerate(entries):
+                    m = ResidualMLP.from_arrays(z, prefix=f"m{k}_", meta=entry["meta"])
+                    m.digest = entry["sha256"]
+                    members.append(m)
+        except (OSError, KeyError, ValueError, TypeError) as e:
+            raise ValueError(
+                f"{str(path)!r} is not a readable residual ensemble ({e}); rebuild it with diffuseloco "
+                f"ensemble-residuals"
+            ) from e
+        ens = cls(members, {k: v for k, v in meta.items() if k != "members"}, [e.get("file") for e in entries])
+        ens.digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        return ens
+
+
+def load_residual(path: Path) -> ResidualMLP | ResidualEnsemble:
+    """The residual in ``path``: a single :class:`ResidualMLP` or a :class:`ResidualEnsemble`."""
+    try:
+        with np.load(path) as z:
+            ensemble = "members" in z.files
+    except (OSError, ValueError) as e:
+        raise ValueError(
+            f"{str(path)!r} is not a readable residual ({e}); retrain it with diffuseloco train-experts"
+        ) from e
+    return ResidualEnsemble.load(path) if ensemble else ResidualMLP.load(path)
+
+
 class ResidualExpert(LocomotionPolicy):
     """A gait expert plus its trained residual (see the module docstring)."""
 
-    def __init__(self, skill: str, residual: ResidualMLP, expert: GaitExpert | None = None) -> None:
+    def __init__(self, skill: str, residual: ResidualMLP | ResidualEnsemble, expert: GaitExpert | None = None) -> None:
         self.skill = check_skill(skill)
         self.name = f"expert:{skill}"
         self.expert = expert or GaitExpert(skill, trained_params(skill))

@@ -260,11 +260,13 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         raise ValueError(f"gamma (PPO's discount) must be in (0, 1), got {gamma!r}; the default is {GAMMA}")
     torch.set_num_threads(threads or 1)
     ckpt = Path(work_dir) / skill
-    ckpt.mkdir(parents=True, exist_ok=True)
     model_file, norm_file, log_file = ckpt / "model.zip", ckpt / "vecnormalize.pkl", ckpt / "log.jsonl"
     init_file = ckpt / "init_from.json"  # the warm start's record, so that a resumed run still knows it
     recipe_file = ckpt / "recipe.json"  # what a resumed run must keep
     resuming = model_file.exists() and norm_file.exists()
+    # the warm start is read before anything is written: an unreadable file leaves no trace
+    init_mlp = ResidualMLP.load(init_from) if init_from is not None and not resuming else None
+    ckpt.mkdir(parents=True, exist_ok=True)
     if resuming:  # checkpoints from before recipe.json were all trained at the default scale
         recipe = json.loads(recipe_file.read_text()) if recipe_file.exists() else {}
         residual_scale = recipe.get("residual_scale", RESIDUAL_SCALE)
@@ -291,8 +293,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         recipe_file.write_text(json.dumps({"residual_scale": residual_scale, "gamma": gamma,
                                            "tracking_weight": tracking_weight}))  # fmt: skip
         init_file.unlink(missing_ok=True)  # a record left by an earlier run of this folder
-        if init_from is not None:
-            mlp = ResidualMLP.load(init_from)
+        if init_mlp is not None:
+            mlp = init_mlp
             _warm_start(model, venv, mlp, residual_scale)
             init_file.write_text(json.dumps({"sha256": mlp.digest, "steps": int(mlp.meta.get("steps", 0)),
                                              "path": str(init_from)}))  # fmt: skip
