@@ -163,19 +163,18 @@ class ResidualMLP:
         path = Path(path)
         try:
             with np.load(path) as z:
-                if "members" in z.files:
-                    raise _EnsembleFile(int(z["members"]))
-                mlp = cls.from_arrays(z, meta=json.loads(str(z["meta"])))
-        except _EnsembleFile as e:
-            raise ValueError(
-                f"{str(path)!r} is an ensemble of {e.args[0]} residuals, not a single one; load it with "
-                f"load_residual, or write its members out with diffuseloco ensemble-residuals --unpack "
-                f"{str(path)!r} --out DIR and use one of them (DIR/m<k>/<skill>.npz)"
-            ) from None
+                members = int(z["members"]) if "members" in z.files else 0
+                mlp = None if members else cls.from_arrays(z, meta=json.loads(str(z["meta"])))
         except (OSError, KeyError, ValueError) as e:
             raise ValueError(
                 f"{str(path)!r} is not a readable residual ({e}); retrain it with diffuseloco train-experts"
             ) from e
+        if members:
+            raise ValueError(
+                f"{str(path)!r} is an ensemble of {members} residuals, not a single one; load it with "
+                f"load_residual, or write its members out with diffuseloco ensemble-residuals --unpack "
+                f"{str(path)!r} --out DIR and use one of them (DIR/m<k>/<skill>.npz)"
+            )
         mlp.digest = hashlib.sha256(path.read_bytes()).hexdigest()
         return mlp
 
@@ -187,10 +186,6 @@ class ResidualMLP:
         b = [m.bias.detach().cpu().numpy() for m in layers]
         rms = vec_normalize.obs_rms
         return cls(w, b, rms.mean, rms.var, vec_normalize.clip_obs, meta)
-
-
-class _EnsembleFile(Exception):
-    pass
 
 
 def _save_npz(path: Path, arrays: dict[str, np.ndarray], meta: dict, **extra) -> Path:

@@ -294,9 +294,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
                                            "tracking_weight": tracking_weight}))  # fmt: skip
         init_file.unlink(missing_ok=True)  # a record left by an earlier run of this folder
         if init_mlp is not None:
-            mlp = init_mlp
-            _warm_start(model, venv, mlp, residual_scale)
-            init_file.write_text(json.dumps({"sha256": mlp.digest, "steps": int(mlp.meta.get("steps", 0)),
+            _warm_start(model, venv, init_mlp, residual_scale)
+            init_file.write_text(json.dumps({"sha256": init_mlp.digest, "steps": int(init_mlp.meta.get("steps", 0)),
                                              "path": str(init_from)}))  # fmt: skip
     init = json.loads(init_file.read_text()) if init_file.exists() else None
     remaining = steps - done_steps
