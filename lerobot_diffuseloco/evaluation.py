@@ -14,13 +14,18 @@ Metrics per task over N trials (the exact definitions are in ``docs/evaluation.m
   ``|commanded - measured| / |commanded| * 100`` on the commanded axis (forward speed
   ``info["base_lin_vel"][0]``, or yaw rate ``info["base_ang_vel"][2]`` for turns); then
   mean and (population) std over the trials that did not fall;
+- ``ev_trial_mean``, ``ev_trial_std``: the same, but of the trial's mean velocity:
+  ``|commanded - mean measured| / |commanded| * 100`` per trial, the distance (or angle)
+  covered over the measured time against the commanded one, as the paper's real-world
+  trials measured it; the gait cycle's wobble around the mean does not count;
 - ``rp_angvel``: mean over the measured steps of the trials that did not fall of the norm
   of (roll rate, pitch rate) ``info["base_ang_vel"][:2]`` (rad/s);
 - ``gaits``: trot / pace / other shares of the measured steps (:mod:`gym_legged.gait`),
   averaged over the trials that did not fall.
 
-When every trial of a task fell, ``ev_mean``, ``ev_std``, ``rp_angvel`` and the three gait
-shares are ``None`` (JSON ``null``): there is nothing left to measure.
+When every trial of a task fell, ``ev_mean``, ``ev_std``, ``ev_trial_mean``,
+``ev_trial_std``, ``rp_angvel`` and the three gait shares are ``None`` (JSON ``null``):
+there is nothing left to measure.
 
 Only numpy, gymnasium and gym_legged are imported here; a policy that needs torch
 imports it when it is built.
@@ -336,7 +341,8 @@ class TrialResults:
     Attributes:
         fell: (N,) bool, the robot fell during the trial (settling included).
         fall_step: (N,) int, the control step (from 0, settling included) of the first fall, -1 if none.
-        ev: (N,) float, tracking error in % (NaN for fallen trials).
+        ev: (N,) float, tracking error in %, per step (NaN for fallen trials).
+        ev_trial: (N,) float, tracking error of the trial's mean velocity in % (NaN for fallen trials).
         rp_angvel: (N,) float, mean roll/pitch angular-velocity norm in rad/s (NaN for fallen trials).
         gaits: (N, 3) float, trot / pace / other shares (NaN for fallen trials).
     """
@@ -344,12 +350,13 @@ class TrialResults:
     fell: np.ndarray
     fall_step: np.ndarray
     ev: np.ndarray
+    ev_trial: np.ndarray
     rp_angvel: np.ndarray
     gaits: np.ndarray
 
     @staticmethod
     def concatenate(parts: Sequence[TrialResults]) -> TrialResults:
-        fields = ("fell", "fall_step", "ev", "rp_angvel", "gaits")
+        fields = ("fell", "fall_step", "ev", "ev_trial", "rp_angvel", "gaits")
         return TrialResults(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
 
 
@@ -357,6 +364,25 @@ def block_seed(seed: int, task: str, start: int, size: int) -> int:
     """The env (and policy) seed of the trials ``start .. start + size - 1`` of ``task``."""
     ss = np.random.SeedSequence([int(seed), zlib.crc32(task.encode()), int(start), int(size)])
     return int(ss.generate_state(1)[0])
+
+
+def tracking_errors(target: float, measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """E_v of each trial (%), per step and of the trial's mean, from its measured steps.
+
+    Args:
+        target: the commanded value on the task's axis (non-zero).
+        measured: (M, N) the measured value at each of the M measured steps of N trials.
+
+    Returns:
+        ``(ev, ev_trial)``, both (N,): the mean over the steps of ``|target - y_t| /
+        |target| * 100``, and ``|target - mean_t y_t| / |target| * 100``. The second is
+        never larger than the first; they are equal when a robot is on one side of the
+        command throughout.
+    """
+    # One contiguous row per trial: its sums do not depend on how many trials share the batch.
+    y = np.ascontiguousarray(np.asarray(measured, dtype=np.float64).T)
+    scale = 100.0 / abs(target)
+    return np.abs(target - y).mean(1) * scale, np.abs(target - y.mean(1)) * scale
 
 
 def run_trials(
@@ -407,7 +433,7 @@ def run_trials(
     n = num_trials
     alive = np.ones(n, dtype=bool)
     fall_step = np.full(n, -1, dtype=np.int64)
-    err_sum = np.zeros(n)
+    measured = np.zeros((measure_steps, n))
     rp_sum = np.zeros(n)
     contacts = np.zeros((measure_steps, n, 4), dtype=bool)
     target = spec.target
@@ -428,8 +454,7 @@ def run_trials(
             ended = terminated | truncated
             if t >= settle_steps:
                 k = t - settle_steps
-                measured = np.asarray(info[spec.info_key])[:, spec.axis]
-                err_sum += np.abs(target - measured) * (100.0 / abs(target))
+                measured[k] = np.asarray(info[spec.info_key])[:, spec.axis]
                 rp_sum += np.linalg.norm(np.asarray(info["base_ang_vel"])[:, :2], axis=1)
                 contacts[k] = info["foot_contacts"]
             if on_step is not None:
@@ -437,13 +462,15 @@ def run_trials(
     finally:
         envs.close()
     fell = ~alive
-    ev = np.where(fell, np.nan, err_sum / measure_steps)
+    ev, ev_trial = tracking_errors(target, measured)
+    ev[fell] = np.nan
+    ev_trial[fell] = np.nan
     rp = np.where(fell, np.nan, rp_sum / measure_steps)
     gaits = np.full((n, len(GAITS)), np.nan)
     for i in np.flatnonzero(alive):
         shares = gait_shares(contacts[:, i])
         gaits[i] = [shares[g] for g in GAITS]
-    return TrialResults(fell, fall_step, ev, rp, gaits)
+    return TrialResults(fell, fall_step, ev, ev_trial, rp, gaits)
 
 
 def summarize(results: TrialResults) -> dict[str, Any]:
@@ -454,10 +481,14 @@ def summarize(results: TrialResults) -> dict[str, Any]:
         ev = results.ev[ok]
         entry["ev_mean"] = float(ev.mean())
         entry["ev_std"] = float(ev.std())
+        ev_trial = results.ev_trial[ok]
+        entry["ev_trial_mean"] = float(ev_trial.mean())
+        entry["ev_trial_std"] = float(ev_trial.std())
         entry["rp_angvel"] = float(results.rp_angvel[ok].mean())
         entry["gaits"] = {g: float(results.gaits[ok, j].mean()) for j, g in enumerate(GAITS)}
     else:
-        entry.update({"ev_mean": None, "ev_std": None, "rp_angvel": None, "gaits": dict.fromkeys(GAITS)})
+        entry.update(dict.fromkeys(("ev_mean", "ev_std", "ev_trial_mean", "ev_trial_std", "rp_angvel")))
+        entry["gaits"] = dict.fromkeys(GAITS)
     return entry
 
 
@@ -520,7 +551,8 @@ def evaluate(
 
     Returns:
         ``{"policy": str, "env": str, "condition": str, "trials": int, "tasks": {task:
-        {"stability", "ev_mean", "ev_std", "rp_angvel", "gaits": {"trot", "pace", "other"}}}}``;
+        {"stability", "ev_mean", "ev_std", "ev_trial_mean", "ev_trial_std", "rp_angvel", "gaits":
+        {"trot", "pace", "other"}}}}``;
         ``None`` for the metrics of a task whose every trial fell. With ``overrides``, also
         ``"overrides": {key: value}`` (ranges as ``[low, high]``).
     """
@@ -638,11 +670,16 @@ def _fmt(v: float | None, spec: str) -> str:
     return "n/a" if v is None else format(v, spec)
 
 
+def _fmt_pm(mean: float | None, std: float | None) -> str:
+    return "n/a" if mean is None else f"{mean:.1f} ± {std:.1f}"
+
+
 def format_table(results: dict[str, Any] | Sequence[dict[str, Any]]) -> str:
     """A text table like the paper's Table 4.1: rows task x metric, one column per result dict.
 
-    Metrics: stability (%), E_v (%) as mean ± std, roll/pitch angular-velocity norm
-    (rad/s), and the trot / pace / other shares (%). ``n/a`` where every trial fell.
+    Metrics: stability (%), E_v (%) per step and of the trial's mean velocity, as mean ±
+    std, roll/pitch angular-velocity norm (rad/s), and the trot / pace / other shares (%).
+    ``n/a`` where every trial fell; ``-`` for a metric a result (an older JSON) lacks.
     """
     results = [results] if isinstance(results, dict) else list(results)
     if not results:
@@ -657,6 +694,7 @@ def format_table(results: dict[str, Any] | Sequence[dict[str, Any]]) -> str:
         cells: dict[str, list[str]] = {
             "Stability (%)": [],
             "E_v (%)": [],
+            "E_v, trial mean (%)": [],
             "rp angvel (rad/s)": [],
             "trot / pace / other (%)": [],
         }
@@ -668,7 +706,10 @@ def format_table(results: dict[str, Any] | Sequence[dict[str, Any]]) -> str:
                 continue
             g = m["gaits"]
             cells["Stability (%)"].append(f"{m['stability']:.1f}")
-            cells["E_v (%)"].append("n/a" if m["ev_mean"] is None else f"{m['ev_mean']:.1f} ± {m['ev_std']:.1f}")
+            cells["E_v (%)"].append(_fmt_pm(m["ev_mean"], m["ev_std"]))
+            cells["E_v, trial mean (%)"].append(
+                _fmt_pm(m["ev_trial_mean"], m["ev_trial_std"]) if "ev_trial_mean" in m else "-"
+            )
             cells["rp angvel (rad/s)"].append(_fmt(m["rp_angvel"], ".3f"))
             cells["trot / pace / other (%)"].append(
                 "n/a" if g["trot"] is None else " / ".join(f"{100 * g[k]:.0f}" for k in GAITS)

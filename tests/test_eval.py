@@ -17,12 +17,13 @@ from lerobot_diffuseloco.evaluation import (
     make_policy,
     parse_policy_spec,
     run_trials,
+    tracking_errors,
     write_json,
 )
 
 # Short trials: the standing robot's pitch rocking after the drop at reset has died out by 3 s.
 FAST = {"settle_s": 3.0, "measure_s": 1.0, "progress": False}
-METRICS = {"stability", "ev_mean", "ev_std", "rp_angvel", "gaits"}
+METRICS = {"stability", "ev_mean", "ev_std", "ev_trial_mean", "ev_trial_std", "rp_angvel", "gaits"}
 
 
 class Collapse(LocomotionPolicy):
@@ -60,7 +61,7 @@ def test_result_follows_the_json_schema(stand_result, tmp_path):
     assert list(r["tasks"]) == list(TASKS) == ["forward_0.3", "forward_0.5", "forward_0.7", "turn_left", "turn_right"]
     for task, m in r["tasks"].items():
         assert set(m) == METRICS, task
-        for key in ("stability", "ev_mean", "ev_std", "rp_angvel"):
+        for key in ("stability", "ev_mean", "ev_std", "ev_trial_mean", "ev_trial_std", "rp_angvel"):
             assert type(m[key]) is float, (task, key)
         assert list(m["gaits"]) == ["trot", "pace", "other"]
         assert all(type(v) is float for v in m["gaits"].values())
@@ -74,6 +75,7 @@ def test_standing_robot_metrics(stand_result):
         assert m["stability"] == 100.0, task
         # Standing still: the whole command is missed, on either axis.
         assert m["ev_mean"] == pytest.approx(100.0, abs=1.0), task
+        assert m["ev_trial_mean"] == pytest.approx(100.0, abs=1.0), task
         assert m["ev_std"] == pytest.approx(0.0, abs=1e-9), task  # nominal: identical robots
         assert 0.0 <= m["rp_angvel"] < 0.02, task
         assert m["gaits"] == {"trot": 0.0, "pace": 0.0, "other": 1.0}, task
@@ -105,7 +107,7 @@ def test_falls_are_counted_and_excluded(stand_result):
     assert r["policy"] == "collapse"
     assert m["stability"] == 50.0
     # The two standing robots alone give the metrics, equal to the all-standing run's.
-    for key in ("ev_mean", "rp_angvel", "gaits"):
+    for key in ("ev_mean", "ev_trial_mean", "rp_angvel", "gaits"):
         assert m[key] == pytest.approx(stand_result["tasks"]["forward_0.5"][key]), key
     # Fallen robots are restarted by the vector env's autoreset; the policy hears of it.
     assert policy.reset_calls and all(idx == [0, 2] for idx in policy.reset_calls)
@@ -114,19 +116,43 @@ def test_falls_are_counted_and_excluded(stand_result):
     assert res.fell.tolist() == [True, False, True, False]
     assert (res.fall_step[[0, 2]] >= 0).all() and (res.fall_step[[1, 3]] == -1).all()
     assert np.isnan(res.ev[[0, 2]]).all() and np.isfinite(res.ev[[1, 3]]).all()
+    assert np.isnan(res.ev_trial[[0, 2]]).all() and np.isfinite(res.ev_trial[[1, 3]]).all()
 
 
 def test_all_fallen_task_is_valid_json(tmp_path, stand_result):
     r = evaluate(Collapse(fall_every=1), tasks=["turn_left"], trials=2, **FAST)
     m = r["tasks"]["turn_left"]
-    assert m == {"stability": 0.0, "ev_mean": None, "ev_std": None, "rp_angvel": None,
-                 "gaits": {"trot": None, "pace": None, "other": None}}  # fmt: skip
+    assert m == {"stability": 0.0, "ev_mean": None, "ev_std": None, "ev_trial_mean": None, "ev_trial_std": None,
+                 "rp_angvel": None, "gaits": {"trot": None, "pace": None, "other": None}}  # fmt: skip
     text = write_json(r, tmp_path / "fell.json").read_text()
     assert "NaN" not in text and json.loads(text)["tasks"]["turn_left"]["ev_mean"] is None
     table = format_table([stand_result, r])
     assert "stand [nominal, 3 trials]" in table and "collapse [nominal, 2 trials]" in table
     turn = table[table.index("turn_left") :]
     assert "n/a" in turn and "0.0" in turn
+    assert "E_v, trial mean (%)" in table
+
+
+def test_tracking_errors_per_step_and_of_the_trial_mean():
+    wobble = np.tile([0.33, 0.27], 250)  # 10 % either side of the command, step by step
+    slow = np.full(500, 0.27)  # 10 % short throughout
+    still = np.zeros(500)
+    ev, ev_trial = tracking_errors(0.3, np.stack([wobble, slow, still], axis=1))
+    # The wobble misses by 10 % at every step, but its trial mean is on target.
+    assert ev[0] == pytest.approx(10.0) and ev_trial[0] == pytest.approx(0, abs=1e-9)
+    assert ev[1] == pytest.approx(10.0) and ev_trial[1] == pytest.approx(10.0)
+    assert ev[2] == pytest.approx(100.0) and ev_trial[2] == pytest.approx(100.0)
+    # A negative command (turn_right) is measured by its magnitude too.
+    ev, ev_trial = tracking_errors(-0.3, -np.stack([wobble, slow], axis=1))
+    assert ev[1] == pytest.approx(10.0) and ev_trial[0] == pytest.approx(0, abs=1e-9)
+
+
+def test_table_of_an_older_result_without_the_trial_mean(stand_result):
+    old = json.loads(json.dumps(stand_result))
+    for m in old["tasks"].values():
+        del m["ev_trial_mean"], m["ev_trial_std"]
+    row = next(line for line in format_table([stand_result, old]).splitlines() if "trial mean" in line)
+    assert row.split()[-1] == "-" and "±" in row
 
 
 def test_table_rows_and_columns(stand_result):
@@ -136,7 +162,8 @@ def test_table_rows_and_columns(stand_result):
     for task in TASKS:
         assert task in table
     assert table.count("Stability (%)") == 5 and table.count("E_v (%)") == 5
-    assert table.count("100.0 ± 0.0") == 5 and table.count("0 / 0 / 100") == 5
+    assert table.count("E_v, trial mean (%)") == 5
+    assert table.count("100.0 ± 0.0") == 10 and table.count("0 / 0 / 100") == 5
 
 
 class Marker(LocomotionPolicy):

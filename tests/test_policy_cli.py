@@ -94,7 +94,8 @@ def test_diffuseloco_eval_runs_a_checkpoint(trained):
     runs = [evaluate(ckpt, tasks=["forward_0.5"], trials=2, measure_s=0.5, seed=3, progress=False) for _ in range(2)]
     assert runs[0] == runs[1]  # the sampler's noise is seeded per batch
     entry = runs[0]["tasks"]["forward_0.5"]
-    assert runs[0]["policy"] == ckpt and set(entry) == {"stability", "ev_mean", "ev_std", "rp_angvel", "gaits"}
+    assert runs[0]["policy"] == ckpt
+    assert set(entry) == {"stability", "ev_mean", "ev_std", "ev_trial_mean", "ev_trial_std", "rp_angvel", "gaits"}
     assert 0.0 <= entry["stability"] <= 100.0
 
 
