@@ -16,8 +16,8 @@ Metrics per task over N trials (the exact definitions are in ``docs/evaluation.m
   mean and (population) std over the trials that did not fall;
 - ``ev_trial_mean``, ``ev_trial_std``: the same, but of the trial's mean velocity:
   ``|commanded - mean measured| / |commanded| * 100`` per trial, the distance (or angle)
-  covered over the measured time against the commanded one, as the paper's real-world
-  trials measured it; the gait cycle's wobble around the mean does not count;
+  covered over the measured time against the commanded one, the reading closest to the
+  paper's real-world trials (docs/evaluation.md); the gait cycle's wobble does not count;
 - ``rp_angvel``: mean over the measured steps of the trials that did not fall of the norm
   of (roll rate, pitch rate) ``info["base_ang_vel"][:2]`` (rad/s);
 - ``gaits``: trot / pace / other shares of the measured steps (:mod:`gym_legged.gait`),
