@@ -143,6 +143,11 @@ def test_reward_ranks_tracking_above_standing_and_punishes_falls():
     heavy = reward("trot", cmd, info, stance, zero, zero, np.zeros(3, dtype=bool), tracking_weight=2.0)
     np.testing.assert_allclose(heavy[0] - r[0], 1.5, rtol=1e-6)
     np.testing.assert_allclose(heavy[1] - r[1], np.exp(-16.0) + 0.5 * np.exp(-16.0 / 9.0), rtol=1e-5)
+    # contact_weight is the reward of all four feet on the schedule (rows 0 and 1), nothing
+    # for feet all against it (row 2); the default is 0.3.
+    held = reward("trot", cmd, info, stance, zero, zero, np.zeros(3, dtype=bool), contact_weight=1.5)
+    np.testing.assert_allclose(held - r, [1.2, 1.2, 0.0], atol=1e-6)
+    assert held[0] - held[2] > r[0] - r[2]  # a heavier weight widens the gap between gaits
 
 
 def test_train_env_resets_finished_robots_without_advancing_the_others():
@@ -179,15 +184,15 @@ def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
 
     work, out = tmp_path / "work", tmp_path / "out"
     first = train("turn_left", work, out_dir=out, steps=256, num_envs=4, threads=1, checkpoint_every=128, gamma=0.99,
-                  tracking_weight=2.0)  # fmt: skip
+                  tracking_weight=2.0, contact_weight=1.0)  # fmt: skip
     assert first["steps"] == 256 and (work / "turn_left" / "model.zip").exists()
     second = train("turn_left", work, out_dir=out, steps=512, num_envs=4, threads=1, checkpoint_every=128)
     assert second["steps"] == 512  # resumed from 256, not restarted
     mlp = ResidualMLP.load(out / "turn_left.npz")
     assert mlp.meta["steps"] == 512 and mlp.meta["gait_params"]["period"] > 0
     # The resumed run keeps the discount it was started with, for PPO and the reward
-    # normalizer, and its reward's tracking weight.
-    assert mlp.meta["gamma"] == 0.99 and mlp.meta["tracking_weight"] == 2.0
+    # normalizer, and its reward's weights.
+    assert mlp.meta["gamma"] == 0.99 and mlp.meta["tracking_weight"] == 2.0 and mlp.meta["contact_weight"] == 1.0
     assert PPO.load(str(work / "turn_left" / "model.zip"), device="cpu").gamma == 0.99
     # The numpy actor is SB3's deterministic policy on the normalized features.
     env = ResidualTrainEnv("turn_left", num_envs=4, num_threads=1)
@@ -203,6 +208,8 @@ def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
         train("turn_left", tmp_path / "w1", out_dir=out, steps=128, gamma=1.0)
     with pytest.raises(ValueError, match="tracking_weight must be a positive number, got 0"):
         train("turn_left", tmp_path / "w1", out_dir=out, steps=128, num_envs=4, threads=1, tracking_weight=0)
+    with pytest.raises(ValueError, match="contact_weight must be a number >= 0, got -1"):
+        train("turn_left", tmp_path / "w1", out_dir=out, steps=128, num_envs=4, threads=1, contact_weight=-1)
     with pytest.raises(ValueError, match="unknown skill 'gallop'"):
         train("gallop", work, out_dir=out)
 

@@ -44,6 +44,7 @@ from gym_legged.go1.skills import check_skill
 from gym_legged.policy import LocomotionPolicy
 
 __all__ = [
+    "CONTACT_WEIGHT",
     "GAMMA",
     "RESIDUAL_DIR",
     "RESIDUAL_SCALE",
@@ -68,6 +69,11 @@ GAMMA = 0.98
 #: The default weight of the training reward's tracking terms against the rest; each
 #: residual file trained since it became an option records its own.
 TRACKING_WEIGHT = 1.0
+#: The default weight of the training reward's contact term (the share of feet whose
+#: contact agrees with the clock's schedule); a heavier one holds the gait when a wide
+#: residual range would let the policy override the schedule. Each residual file trained
+#: since it became an option records its own.
+CONTACT_WEIGHT = 0.3
 
 
 def valid_scale(scale) -> bool:

@@ -20,6 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert, trained_params
 from gym_legged.go1.residual import (
+    CONTACT_WEIGHT,
     FEATURES,
     GAMMA,
     RESIDUAL_SCALE,
@@ -38,10 +39,11 @@ __all__ = ["ResidualTrainEnv", "reward", "train"]
 
 def reward(skill: str, command: np.ndarray, info: dict, stance: np.ndarray, residual: np.ndarray,
            last_residual: np.ndarray, fell: np.ndarray,
-           tracking_weight: float = TRACKING_WEIGHT) -> np.ndarray:  # fmt: skip
+           tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT) -> np.ndarray:  # fmt: skip
     """Per-robot reward of one control step (see the module docstring).
 
-    ``tracking_weight`` multiplies the tracking terms (on the skill's axis) against the rest.
+    ``tracking_weight`` multiplies the tracking terms (on the skill's axis) against the rest;
+    ``contact_weight`` is the reward of all four feet agreeing with the clock's schedule.
     """
     v, w = info["base_lin_vel"], info["base_ang_vel"]
     if skill.startswith("turn"):
@@ -52,7 +54,7 @@ def reward(skill: str, command: np.ndarray, info: dict, stance: np.ndarray, resi
         off = (v[:, 1] - command[:, 1]) ** 2 / 0.01 + (w[:, 2] - command[:, 2]) ** 2 / 0.04
     rel = np.abs(c - y) / np.maximum(np.abs(c), 1e-3)
     r = tracking_weight * (np.exp(-((rel / 0.25) ** 2)) + 0.5 * np.exp(-((rel / 0.75) ** 2))) + 0.5 * np.exp(-off)
-    r += 0.3 * (info["foot_contacts"] == stance).mean(1)
+    r += contact_weight * (info["foot_contacts"] == stance).mean(1)
     r -= 0.05 * (w[:, :2] ** 2).sum(1)
     r -= 0.02 * (residual**2).sum(1) + 0.05 * ((residual - last_residual) ** 2).sum(1)
     return (r - 10.0 * fell).astype(np.float32)
@@ -78,7 +80,7 @@ class ResidualTrainEnv(VecEnv):
     def __init__(self, skill: str, num_envs: int = 128, randomization: str = "shifted", episode_s: float = 10.0,
                  seed: int = 0, num_threads: int | None = None, command_interval: tuple[float, float] = (1.0, 4.0),
                  push_interval: float | None = 2.0, residual_scale: float = RESIDUAL_SCALE,
-                 tracking_weight: float = TRACKING_WEIGHT) -> None:  # fmt: skip
+                 tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT) -> None:  # fmt: skip
         import gymnasium as gym
         from gymnasium import spaces
 
@@ -98,6 +100,11 @@ class ResidualTrainEnv(VecEnv):
                 f"tracking_weight must be a positive number, got {tracking_weight!r}; the default is {TRACKING_WEIGHT}"
             )
         self.tracking_weight = float(tracking_weight)
+        if not (isinstance(contact_weight, (int, float)) and contact_weight >= 0):
+            raise ValueError(
+                f"contact_weight must be a number >= 0, got {contact_weight!r}; the default is {CONTACT_WEIGHT}"
+            )
+        self.contact_weight = float(contact_weight)
         obs_space = spaces.Box(-np.inf, np.inf, shape=(FEATURES,), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
         self.render_mode = None
@@ -133,7 +140,9 @@ class ResidualTrainEnv(VecEnv):
         command = self._obs["goal"].astype(np.float64)
         action = np.clip(self._base + self.residual_scale * res, -1.0, 1.0)
         obs, _, term, trunc, info = self.env.step(action)
-        rew = reward(self.skill, command, info, stance, res, self._last_res, term, self.tracking_weight)
+        rew = reward(
+            self.skill, command, info, stance, res, self._last_res, term, self.tracking_weight, self.contact_weight
+        )
         self._last_res = res.copy()
         done = term | trunc
         self.episode_returns += rew
@@ -228,7 +237,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0,
           init_from: Path | None = None, critic_warmup: int = 131_072,
           residual_scale: float = RESIDUAL_SCALE, gamma: float = GAMMA,
-          tracking_weight: float = TRACKING_WEIGHT) -> dict:  # fmt: skip
+          tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -245,7 +254,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     when resuming from a checkpoint (which already holds the warm start).
 
     ``residual_scale``: the residual's range in action units (recorded in the written
-    file, which the expert then applies); a resumed run keeps its checkpoint's.
+    file, which the expert then applies); a resumed run keeps its checkpoint's, and so its
+    ``gamma``, ``tracking_weight`` and ``contact_weight`` (the reward's, :func:`reward`).
     """
     import torch
     from stable_baselines3 import PPO
@@ -272,9 +282,10 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         residual_scale = recipe.get("residual_scale", RESIDUAL_SCALE)
         gamma = recipe.get("gamma", GAMMA)
         tracking_weight = recipe.get("tracking_weight", TRACKING_WEIGHT)
+        contact_weight = recipe.get("contact_weight", CONTACT_WEIGHT)
     env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
                            push_interval=push_interval, residual_scale=residual_scale,
-                           tracking_weight=tracking_weight)  # fmt: skip
+                           tracking_weight=tracking_weight, contact_weight=contact_weight)  # fmt: skip
     residual_scale = env.residual_scale
     if resuming:
         venv = VecNormalize.load(str(norm_file), env)
@@ -291,7 +302,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
                                    "activation_fn": torch.nn.Tanh})  # fmt: skip
         done_steps = 0
         recipe_file.write_text(json.dumps({"residual_scale": residual_scale, "gamma": gamma,
-                                           "tracking_weight": tracking_weight}))  # fmt: skip
+                                           "tracking_weight": tracking_weight,
+                                           "contact_weight": contact_weight}))  # fmt: skip
         init_file.unlink(missing_ok=True)  # a record left by an earlier run of this folder
         if init_mlp is not None:
             _warm_start(model, venv, init_mlp, residual_scale)
@@ -344,7 +356,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     total = int(model.num_timesteps) + (init["steps"] if init else 0)
     meta = {"skill": skill, "steps": total, "num_envs": num_envs, "randomization": randomization,
             "seed": seed, "residual_scale": residual_scale, "gamma": gamma, "tracking_weight": tracking_weight,
-            "push_interval": push_interval,
+            "contact_weight": contact_weight, "push_interval": push_interval,
             "gait_params": dataclasses.asdict(env.expert.params)}  # fmt: skip
     if init:
         meta["init_from"] = init
