@@ -126,7 +126,7 @@ def _train_experts(args: argparse.Namespace) -> int:
                                     init_from=_init_from(args.init_from, skill),
                                     residual_scale=args.residual_scale, gamma=args.gamma,
                                     tracking_weight=args.tracking_weight,
-                                    contact_weight=args.contact_weight)  # fmt: skip
+                                    contact_weight=args.contact_weight, history=args.history)  # fmt: skip
             print(f"{skill}: {result['steps']:,} env steps, {result['seconds_this_run']:.0f} s this run -> "
                   f"{result['out']}")  # fmt: skip
         return 0
@@ -221,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
 
     from gym_legged.go1.experts import RESIDUAL_DIR, TRAINED_PARAMS
-    from gym_legged.go1.residual import CONTACT_WEIGHT, GAMMA, RESIDUAL_SCALE, TRACKING_WEIGHT
+    from gym_legged.go1.residual import CONTACT_WEIGHT, GAMMA, HISTORY, RESIDUAL_SCALE, TRACKING_WEIGHT
     from gym_legged.go1.skills import SKILLS
 
     tr = sub.add_parser(
@@ -258,6 +258,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--contact-weight", type=float, default=CONTACT_WEIGHT,
                     help=f"residual: reward of the feet agreeing with the gait's contact schedule (default "
                     f"{CONTACT_WEIGHT}); heavier holds the gait at a wide --residual-scale")  # fmt: skip
+    tr.add_argument("--history", type=int, default=HISTORY,
+                    help=f"residual: control steps of sensor readings it sees, this one and those before (default "
+                    f"{HISTORY}); more lets it filter the sensor noise; a warm start from a shorter one starts "
+                    "the same")  # fmt: skip
     tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "

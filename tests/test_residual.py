@@ -8,15 +8,26 @@ import numpy as np
 import pytest
 
 from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert, make_expert
-from gym_legged.go1.residual import FEATURES, ResidualEnsemble, ResidualExpert, ResidualMLP, features, load_residual
+from gym_legged.go1.residual import (
+    FEATURES,
+    SENSORS,
+    ResidualEnsemble,
+    ResidualExpert,
+    ResidualMLP,
+    SensorHistory,
+    features,
+    input_width,
+    load_residual,
+)
 from gym_legged.go1.skills import SKILLS
 
 
 def _tiny_mlp(meta=None, seed=0):
     rng = np.random.default_rng(seed)
-    w = [rng.normal(size=(16, FEATURES)) * 0.1, rng.normal(size=(12, 16)) * 0.1]
+    width = input_width((meta or {}).get("history", 1))
+    w = [rng.normal(size=(16, width)) * 0.1, rng.normal(size=(12, 16)) * 0.1]
     b = [rng.normal(size=16) * 0.1, rng.normal(size=12) * 0.1]
-    return ResidualMLP(w, b, rng.normal(size=FEATURES), rng.uniform(0.5, 2.0, FEATURES), 10.0, meta)
+    return ResidualMLP(w, b, rng.normal(size=width), rng.uniform(0.5, 2.0, width), 10.0, meta)
 
 
 def _obs(n=3):
@@ -119,8 +130,66 @@ def test_residual_of_other_gait_parameters_or_shape_is_refused(tmp_path):
     for bad in (0.0, 1.5):
         with pytest.raises(ValueError, match=f"residual_scale {bad}, outside"):
             ResidualExpert("trot", _tiny_mlp({"residual_scale": bad}))
-    with pytest.raises(ValueError, match=f"input 10 \\(expected {FEATURES}\\)"):
+    with pytest.raises(ValueError, match=f"input 10 \\(expected {FEATURES} for sensor history 1\\)"):
         ResidualMLP([np.zeros((12, 10))], [np.zeros(12)], np.zeros(10), np.ones(10), 10.0)
+    with pytest.raises(ValueError, match=f"input {FEATURES} \\(expected {FEATURES + 2 * SENSORS} for sensor history 3"):
+        ResidualMLP([np.zeros((12, FEATURES))], [np.zeros(12)], np.zeros(FEATURES), np.ones(FEATURES), 10.0,
+                    {"history": 3})  # fmt: skip
+    with pytest.raises(ValueError, match="has history 0, not an integer from 1 to 50"):
+        _tiny_mlp({"history": 0})
+
+
+def _readings(n, k):
+    """robot_io of ``n`` robots whose sensor entries all read ``10 k + robot`` (the rest -1)."""
+    ro = np.full((n, 42), -1.0, dtype=np.float32)
+    ro[:, :SENSORS] = 10 * k + np.arange(n)[:, None]
+    return ro
+
+
+def test_sensor_history_keeps_the_earlier_readings_oldest_first():
+    h = SensorHistory(3)
+
+    def seen(out):  # the reading in each slot, per robot
+        return out.reshape(len(out), 2, SENSORS)[..., 0].tolist()
+
+    assert seen(h(_readings(2, 0))) == [[0, 0], [1, 1]]  # no past yet: this step's, in every slot
+    assert seen(h(_readings(2, 1))) == [[0, 0], [1, 1]]
+    assert seen(h(_readings(2, 2))) == [[0, 10], [1, 11]]
+    assert seen(h(_readings(2, 3))) == [[10, 20], [11, 21]]
+    h.reset_envs(np.array([1]))
+    assert seen(h(_readings(2, 4))) == [[20, 30], [41, 41]]
+    # restart: robot 0 starts again at this step's readings, robot 1's history stays where it is
+    assert seen(h.restart(_readings(2, 5), np.array([0]))) == [[50, 50]]
+    assert seen(h(_readings(2, 6))) == [[50, 50], [41, 41]]
+    assert SensorHistory(1)(_readings(2, 0)).shape == (2, 0)
+    for bad in (0, 51, 2.5, True):
+        with pytest.raises(ValueError, match="a sensor history length must be an integer from 1 to 50"):
+            SensorHistory(bad)
+
+
+def test_expert_with_a_sensor_history_feeds_the_residual_its_earlier_readings():
+    mlp = _tiny_mlp({"history": 2}, seed=4)
+    policy, twin = ResidualExpert("trot", mlp), GaitExpert("trot", make_expert("trot", residual=False).params)
+    policy.reset(2)
+    twin.reset(2)
+    rng = np.random.default_rng(5)
+    stream = [_obs(2) for _ in range(3)]
+    for obs in stream:
+        obs["robot_io"][:, :SENSORS] += rng.normal(scale=0.05, size=(2, SENSORS)).astype(np.float32)
+
+    def expected(obs, before):
+        base = twin.act(obs)
+        return np.clip(base + 0.3 * mlp(np.concatenate([features(twin, obs, base), before], 1)), -1, 1)
+
+    io = [o["robot_io"][:, :SENSORS] for o in stream]
+    np.testing.assert_allclose(policy.act(stream[0]), expected(stream[0], io[0]), atol=1e-5)
+    np.testing.assert_allclose(policy.act(stream[1]), expected(stream[1], io[0]), atol=1e-5)
+    policy.reset_envs(np.array([0]))  # robot 0 starts again: no past; robot 1 goes on
+    twin.reset_envs(np.array([0]))
+    np.testing.assert_allclose(policy.act(stream[2]), expected(stream[2], np.stack([io[2][0], io[1][1]])),
+                               atol=1e-5)  # fmt: skip
+    with pytest.raises(ValueError, match="members differ in 'history'"):
+        ResidualEnsemble([mlp, _tiny_mlp()])
 
 
 def test_reward_ranks_tracking_above_standing_and_punishes_falls():
@@ -176,6 +245,35 @@ def test_train_env_resets_finished_robots_without_advancing_the_others():
     env.close()
 
 
+def test_train_env_with_a_sensor_history_restarts_it_for_finished_robots_only():
+    from gym_legged.go1.residual_train import ResidualTrainEnv
+
+    env = ResidualTrainEnv("trot", num_envs=2, episode_s=0.1, num_threads=1, history=3)  # 5-step episodes
+    x = env.reset()
+    assert x.shape == (2, FEATURES + 2 * SENSORS) and env.observation_space.shape == (input_width(3),)
+    seen = [env._obs["robot_io"][:, :SENSORS].copy()]
+    np.testing.assert_allclose(x[:, FEATURES:], np.tile(seen[0], 2))
+    for _ in range(2):
+        x, *_ = env.step(np.zeros((2, 12), dtype=np.float32))
+        seen.append(env._obs["robot_io"][:, :SENSORS].copy())
+    np.testing.assert_allclose(x[:, FEATURES:], np.concatenate([seen[0], seen[1]], 1))
+    # Robot 0 restarted by hand: its episode now ends two steps after robot 1's.
+    fresh, _ = env.env.reset(options={"reset_mask": np.array([True, False])})
+    env.expert.reset_envs(np.array([0]))
+    for _ in range(3):
+        x, _, done, infos = env.step(np.zeros((2, 12), dtype=np.float32))
+        seen.append(env._obs["robot_io"][:, :SENSORS].copy())
+    assert done.tolist() == [False, True]
+    # Robot 1's last observation saw its two readings before; its new episode, no past.
+    np.testing.assert_allclose(infos[1]["terminal_observation"][FEATURES:], np.concatenate([seen[3][1], seen[4][1]]))
+    np.testing.assert_allclose(x[1, FEATURES:], np.tile(seen[5][1], 2))
+    np.testing.assert_allclose(x[0, FEATURES:], np.concatenate([seen[3][0], seen[4][0]]))  # robot 0 goes on
+    np.testing.assert_allclose(x[:, :FEATURES], features(env.expert, env._obs, env._base))
+    env.close()
+    with pytest.raises(ValueError, match="history must be an integer from 1 to 50 control steps, got 0"):
+        ResidualTrainEnv("trot", num_envs=2, num_threads=1, history=0)
+
+
 def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
@@ -210,6 +308,9 @@ def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
         train("turn_left", tmp_path / "w1", out_dir=out, steps=128, num_envs=4, threads=1, tracking_weight=0)
     with pytest.raises(ValueError, match="contact_weight must be a number >= 0, got -1"):
         train("turn_left", tmp_path / "w1", out_dir=out, steps=128, num_envs=4, threads=1, contact_weight=-1)
+    with pytest.raises(ValueError, match="history must be an integer from 1 to 50 control steps, got 51"):
+        train("turn_left", tmp_path / "w6", out_dir=out, steps=128, num_envs=4, threads=1, history=51)
+    assert not (tmp_path / "w6").exists()
     with pytest.raises(ValueError, match="unknown skill 'gallop'"):
         train("gallop", work, out_dir=out)
 
@@ -258,3 +359,20 @@ def test_warm_start_copies_the_actor_holds_it_through_the_critic_warmup_and_reco
     with pytest.raises(ValueError, match="is an ensemble of 2 residuals, not a single one"):
         train("trot", tmp_path / "w5", out_dir=out, steps=128, num_envs=4, threads=1, init_from=ens)
     assert not (tmp_path / "w5").exists()
+    # A warm start into a longer sensor history: the older readings are new inputs with
+    # zero weights (the same corrections to start), their normalizer this step's readings'.
+    train("turn_left", tmp_path / "w7", out_dir=tmp_path / "o7", steps=128, num_envs=4, threads=1,
+          init_from=shipped, critic_warmup=10**9, history=3)  # fmt: skip
+    longer = ResidualMLP.load(tmp_path / "o7" / "turn_left.npz")
+    assert longer.meta["history"] == 3 and longer.weights[0].shape[1] == FEATURES + 2 * SENSORS
+    np.testing.assert_array_equal(longer.weights[0][:, :FEATURES], src.weights[0])
+    np.testing.assert_array_equal(longer.weights[0][:, FEATURES:], 0.0)
+    for a, b in zip(src.weights[1:] + src.biases, longer.weights[1:] + longer.biases):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(longer.obs_mean[FEATURES:], np.tile(src.obs_mean[:SENSORS], 2), atol=0.05)
+    train("turn_left", tmp_path / "w7", out_dir=tmp_path / "o7", steps=256, num_envs=4, threads=1)
+    assert ResidualMLP.load(tmp_path / "o7" / "turn_left.npz").meta["history"] == 3  # a resumed run keeps it
+    with pytest.raises(ValueError, match="sensor history of 3 steps into a run with 2; use --history 3 or more"):
+        train("turn_left", tmp_path / "w8", out_dir=out, steps=128, num_envs=4, threads=1,
+              init_from=tmp_path / "o7" / "turn_left.npz", history=2)  # fmt: skip
+    assert not (tmp_path / "w8").exists()  # refused before anything is written

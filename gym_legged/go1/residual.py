@@ -11,7 +11,10 @@ with ``scale`` the residual's own (``meta["residual_scale"]``, :data:`RESIDUAL_S
 default).
 
 ``features`` are what the expert sees (robot I/O, command) plus its internal state (each
-leg's clock phase as sin/cos, its velocity estimate) and its own action. Training
+leg's clock phase as sin/cos, its velocity estimate) and its own action; a residual
+trained with a sensor history (``meta["history"]`` = H > 1, ``train-experts --history``)
+also sees the sensor readings of the H - 1 control steps before (:class:`SensorHistory`),
+to filter the sensor noise with (for turn_right it did not: docs/experts.md). Training
 (:mod:`gym_legged.go1.residual_train`, which needs torch and stable-baselines3): PPO over
 an SB3 ``VecEnv`` on the Go1 vector env (one ``mujoco.rollout`` call per control step for
 all robots), robots drawing their dynamics from the ``shifted`` ranges (wider than the
@@ -46,17 +49,22 @@ from gym_legged.policy import LocomotionPolicy
 __all__ = [
     "CONTACT_WEIGHT",
     "GAMMA",
+    "HISTORY",
     "RESIDUAL_DIR",
     "RESIDUAL_SCALE",
     "TRACKING_WEIGHT",
     "ResidualEnsemble",
     "ResidualExpert",
     "ResidualMLP",
+    "SensorHistory",
     "features",
+    "input_width",
     "load_residual",
+    "residual_input",
     "residual_path",
     "sb3_actor_layers",
     "schedule",
+    "valid_history",
     "valid_scale",
 ]
 
@@ -84,6 +92,24 @@ def valid_scale(scale) -> bool:
 #: Width of :func:`features`.
 FEATURES = 42 + 3 + 8 + 12 + 3
 
+#: The sensor readings a :class:`SensorHistory` keeps: robot_io entries 0-29 (gyro,
+#: projected gravity, joint positions, joint velocities), the ones with sensor noise.
+SENSORS = 30
+
+#: The default sensor history length (1: this step's readings only); a file without
+#: ``meta["history"]`` was trained with it.
+HISTORY = 1
+
+
+def valid_history(history) -> bool:
+    """Whether ``history`` is a sensor history length: an integer from 1 (this step only) to 50 (1 s)."""
+    return isinstance(history, (int, np.integer)) and not isinstance(history, bool) and 1 <= history <= 50
+
+
+def input_width(history: int = HISTORY) -> int:
+    """Width of :func:`residual_input` for a residual with sensor history ``history``."""
+    return FEATURES + SENSORS * (history - 1)
+
 
 def features(expert: GaitExpert, obs: dict[str, np.ndarray], base_action: np.ndarray) -> np.ndarray:
     """The residual policy's input (N, FEATURES) after ``expert.act(obs)`` returned ``base_action``."""
@@ -100,6 +126,60 @@ def features(expert: GaitExpert, obs: dict[str, np.ndarray], base_action: np.nda
         ],
         axis=1,
     ).astype(np.float32)
+
+
+class SensorHistory:
+    """Per robot, the sensor readings (:data:`SENSORS`) of the last ``length - 1`` control steps.
+
+    Calling it with this step's robot_io returns the earlier readings, oldest first, as
+    (N, SENSORS * (length - 1)), then keeps this step's. A robot just reset (all of them
+    after :meth:`reset`, those of :meth:`reset_envs`) has no past: its first call gives
+    this step's readings in every slot, as if it had stood still. ``length = 1`` keeps
+    nothing and returns (N, 0).
+    """
+
+    def __init__(self, length: int = HISTORY) -> None:
+        if not valid_history(length):
+            raise ValueError(f"a sensor history length must be an integer from 1 to 50, got {length!r}")
+        self.length = int(length)
+        self.reset(0)
+
+    def reset(self, num_envs: int) -> None:
+        self.buf = np.zeros((num_envs, self.length - 1, SENSORS), dtype=np.float32)
+        self.fresh = np.ones(num_envs, dtype=bool)
+
+    def reset_envs(self, idx: np.ndarray) -> None:
+        self.fresh[idx] = True
+
+    def __call__(self, robot_io: np.ndarray) -> np.ndarray:
+        now = np.asarray(robot_io, dtype=np.float32)[:, :SENSORS]
+        if len(now) != len(self.buf):
+            self.reset(len(now))
+        if self.fresh.any():
+            self.buf[self.fresh] = now[self.fresh, None]
+            self.fresh[:] = False
+        out = self.buf.reshape(len(now), -1).copy()
+        if self.length > 1:
+            self.buf[:, :-1] = self.buf[:, 1:]
+            self.buf[:, -1] = now
+        return out
+
+    def restart(self, robot_io: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Reset robots ``idx`` to this step's readings without moving the others' history on.
+
+        Returns their rows of what a call would have returned (this step's readings in
+        every slot); for a vector env that resets finished robots after the others' call.
+        """
+        now = np.asarray(robot_io, dtype=np.float32)[idx, :SENSORS]
+        self.buf[idx] = now[:, None]
+        self.fresh[idx] = False
+        return self.buf[idx].reshape(len(now), -1).copy()
+
+
+def residual_input(expert: GaitExpert, history: SensorHistory, obs: dict[str, np.ndarray],
+                   base_action: np.ndarray) -> np.ndarray:  # fmt: skip
+    """The residual's input (N, :func:`input_width`): :func:`features`, then ``history`` (which moves on)."""
+    return np.concatenate([features(expert, obs, base_action), history(obs["robot_io"])], axis=1)
 
 
 def schedule(expert: GaitExpert) -> np.ndarray:
@@ -122,10 +202,14 @@ class ResidualMLP:
                  obs_var: np.ndarray, clip_obs: float, meta: dict | None = None) -> None:  # fmt: skip
         if len(weights) != len(biases) or not weights:
             raise ValueError("a residual needs as many weight matrices as bias vectors, at least one")
-        if weights[0].shape[1] != FEATURES or weights[-1].shape[0] != 12:
+        history = (meta or {}).get("history", HISTORY)
+        if not valid_history(history):
+            raise ValueError(f"the residual's meta has history {history!r}, not an integer from 1 to 50; retrain it")
+        if weights[0].shape[1] != input_width(history) or weights[-1].shape[0] != 12:
             raise ValueError(
-                f"residual weights have the wrong shape: input {weights[0].shape[1]} (expected {FEATURES}), "
-                f"output {weights[-1].shape[0]} (expected 12); retrain it with this version"
+                f"residual weights have the wrong shape: input {weights[0].shape[1]} (expected "
+                f"{input_width(history)} for sensor history {history}), output {weights[-1].shape[0]} (expected 12); "
+                f"retrain it with this version"
             )
         self.weights = [np.asarray(w, dtype=np.float32) for w in weights]
         self.biases = [np.asarray(b, dtype=np.float32) for b in biases]
@@ -210,25 +294,27 @@ class ResidualEnsemble:
     Each member is a :class:`ResidualMLP` (its output clipped to [-1, 1] as always);
     the ensemble's output is their mean, so it stays in [-1, 1] and :class:`ResidualExpert`
     takes it in place of a single residual. The members must share the skill, the
-    residual scale and the gait parameters they were trained on. Averaging members
+    residual scale, the sensor history and the gait parameters they were trained on. Averaging members
     trained apart smooths what each adds on its own to the sensor noise (see
     docs/experts.md). ``meta`` holds the shared entries, ``steps`` (the members' env
     steps, summed) and ``members`` (each one's file name, sha256 and ``meta``).
     """
 
-    #: The entries the members must agree on, and the ensemble's meta repeats.
-    SHARED = ("skill", "residual_scale", "gait_params")
+    #: The entries the members must agree on, and the ensemble's meta repeats (with the
+    #: value a member's meta without the entry stands for).
+    SHARED = {"skill": None, "residual_scale": RESIDUAL_SCALE, "history": HISTORY, "gait_params": None}
 
     def __init__(self, members, meta: dict | None = None, sources: list[str] | None = None) -> None:
         members = list(members)
         if len(members) < 2 or not all(isinstance(m, ResidualMLP) for m in members):
             raise ValueError(f"an ensemble needs at least two ResidualMLP members, got {len(members)}")
         for key in self.SHARED:
-            values = [m.meta.get(key, RESIDUAL_SCALE if key == "residual_scale" else None) for m in members]
+            values = [m.meta.get(key, self.SHARED[key]) for m in members]
             if any(v != values[0] for v in values[1:]):
                 raise ValueError(
                     f"the ensemble's members differ in {key!r} ({values}); every member must be trained for the "
-                    f"same skill, at the same residual scale, on the same gait parameters"
+                    f"same skill, at the same residual scale, with the same sensor history, on the same gait "
+                    f"parameters"
                 )
         self.members = members
         first = members[0].meta
@@ -311,6 +397,7 @@ class ResidualExpert(LocomotionPolicy):
             )
         self.scale = float(self.scale)
         self.residual = residual
+        self.history = SensorHistory(residual.meta.get("history", HISTORY))
         self.reset(1)
 
     @property
@@ -320,13 +407,15 @@ class ResidualExpert(LocomotionPolicy):
 
     def reset(self, num_envs: int) -> None:
         self.expert.reset(num_envs)
+        self.history.reset(num_envs)
 
     def reset_envs(self, idx: np.ndarray) -> None:
         self.expert.reset_envs(idx)
+        self.history.reset_envs(idx)
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         base = self.expert.act(obs)
-        res = self.residual(features(self.expert, obs, base))
+        res = self.residual(residual_input(self.expert, self.history, obs, base))
         return np.clip(base + self.scale * res, -1.0, 1.0).astype(np.float32)
 
 

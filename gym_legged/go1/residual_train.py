@@ -23,13 +23,19 @@ from gym_legged.go1.residual import (
     CONTACT_WEIGHT,
     FEATURES,
     GAMMA,
+    HISTORY,
     RESIDUAL_SCALE,
+    SENSORS,
     TRACKING_WEIGHT,
     ResidualMLP,
+    SensorHistory,
     features,
+    input_width,
+    residual_input,
     residual_path,
     sb3_actor_layers,
     schedule,
+    valid_history,
     valid_scale,
 )
 from gym_legged.go1.skills import SKILL_COMMAND_RANGES, check_skill
@@ -74,13 +80,15 @@ class ResidualTrainEnv(VecEnv):
     the new episode's, the last one is in ``info["terminal_observation"]``). Pushes (of the
     preset's strength) come every ``push_interval`` seconds (``None``: the preset's), by
     default more often than in the evaluation (5 s), so that recovering from one is a
-    frequent lesson, not a rare one.
+    frequent lesson, not a rare one. The observation is :func:`residual_input` with a
+    sensor history of ``history`` steps.
     """
 
     def __init__(self, skill: str, num_envs: int = 128, randomization: str = "shifted", episode_s: float = 10.0,
                  seed: int = 0, num_threads: int | None = None, command_interval: tuple[float, float] = (1.0, 4.0),
                  push_interval: float | None = 2.0, residual_scale: float = RESIDUAL_SCALE,
-                 tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT) -> None:  # fmt: skip
+                 tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
+                 history: int = HISTORY) -> None:  # fmt: skip
         import gymnasium as gym
         from gymnasium import spaces
 
@@ -105,7 +113,8 @@ class ResidualTrainEnv(VecEnv):
                 f"contact_weight must be a number >= 0, got {contact_weight!r}; the default is {CONTACT_WEIGHT}"
             )
         self.contact_weight = float(contact_weight)
-        obs_space = spaces.Box(-np.inf, np.inf, shape=(FEATURES,), dtype=np.float32)
+        self.history = SensorHistory(_check_history(history))
+        obs_space = spaces.Box(-np.inf, np.inf, shape=(input_width(history),), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
         self.render_mode = None
         super().__init__(num_envs, obs_space, act_space)
@@ -121,13 +130,14 @@ class ResidualTrainEnv(VecEnv):
     def _refresh(self, obs) -> np.ndarray:
         self._obs = obs
         self._base = self.expert.act(obs)
-        self._feat = features(self.expert, obs, self._base)
+        self._feat = residual_input(self.expert, self.history, obs, self._base)
         return self._feat
 
     def reset(self):
         obs, _ = self.env.reset(seed=self.seed_base)
         self.seed_base += 1
         self.expert.reset(self.num_envs)
+        self.history.reset(self.num_envs)
         self._last_res[:] = 0.0
         return self._refresh(obs)
 
@@ -169,7 +179,10 @@ class ResidualTrainEnv(VecEnv):
                 arr[~done] = v[~done]
             base[idx] = fresh_base[idx]
             self._obs, self._base = merged, base
-            feat = self._feat = features(self.expert, merged, base)
+            feat = feat.copy()
+            feat[:, :FEATURES] = features(self.expert, merged, base)
+            feat[idx, FEATURES:] = self.history.restart(merged["robot_io"], idx)
+            self._feat = feat
         return feat, rew, done, infos
 
     def close(self) -> None:
@@ -193,6 +206,20 @@ class ResidualTrainEnv(VecEnv):
         return [indices] if isinstance(indices, int) else indices
 
 
+#: The entries of a run's recipe (``recipe.json`` in its work folder) that a resumed run
+#: keeps, with the value a checkpoint written before the entry existed was trained at.
+RECIPE_DEFAULTS = {"residual_scale": RESIDUAL_SCALE, "gamma": GAMMA, "tracking_weight": TRACKING_WEIGHT,
+                   "contact_weight": CONTACT_WEIGHT, "history": HISTORY}  # fmt: skip
+
+
+def _check_history(history) -> int:
+    if not valid_history(history):
+        raise ValueError(
+            f"history must be an integer from 1 to 50 control steps, got {history!r}; the default is {HISTORY}"
+        )
+    return int(history)
+
+
 def _check_scale(scale) -> float:
     if not valid_scale(scale):
         raise ValueError(f"residual_scale must be in (0, 1] action units, got {scale!r}")
@@ -205,30 +232,42 @@ def _set_actor_trainable(model, trainable: bool) -> None:
     model.policy.log_std.requires_grad_(trainable)
 
 
-def _warm_start(model, venv, mlp: ResidualMLP, residual_scale: float) -> None:
+def _warm_start(model, venv, mlp: ResidualMLP, residual_scale: float, history: int) -> None:
     """Copy a residual's actor and normalizer into a fresh PPO model and its VecNormalize.
 
     A residual trained at another ``residual_scale`` has its output layer rescaled by
     old / new, so that the new run starts from the same corrections (those that were
     clipped at the old range now reach further).
+
+    A residual with a shorter sensor history than this run's (one without any, say) gets
+    the older readings as new inputs, with zero weights: the run starts from the same
+    corrections and learns what the older readings add. Their normalizer starts from that
+    of this step's readings.
     """
     import torch
 
+    old, new = int(mlp.meta.get("history", HISTORY)), history  # train() refused old > new
+    weights, mean, var = list(mlp.weights), mlp.obs_mean, mlp.obs_var
+    if new > old:  # the new inputs are the oldest readings: the block just after the features
+        pad = SENSORS * (new - old)
+        weights[0] = np.insert(weights[0], [FEATURES] * pad, 0.0, axis=1)
+        mean = np.insert(mean, [FEATURES] * pad, np.tile(mean[:SENSORS], new - old))
+        var = np.insert(var, [FEATURES] * pad, np.tile(var[:SENSORS], new - old))
     layers = sb3_actor_layers(model)
     shapes = [tuple(m.weight.shape) for m in layers]
-    if shapes != [w.shape for w in mlp.weights]:
+    if shapes != [w.shape for w in weights]:
         raise ValueError(
-            f"cannot warm-start from a residual with layers {[w.shape for w in mlp.weights]}; this recipe's "
+            f"cannot warm-start from a residual with layers {[w.shape for w in weights]}; this recipe's "
             f"actor has {shapes}"
         )
     ratio = float(mlp.meta.get("residual_scale", RESIDUAL_SCALE)) / residual_scale
     with torch.no_grad():
-        for i, (m, w, b) in enumerate(zip(layers, mlp.weights, mlp.biases)):
+        for i, (m, w, b) in enumerate(zip(layers, weights, mlp.biases)):
             k = ratio if i == len(layers) - 1 else 1.0
             m.weight.copy_(torch.as_tensor(w * k))
             m.bias.copy_(torch.as_tensor(b * k))
-    venv.obs_rms.mean = mlp.obs_mean.astype(np.float64)
-    venv.obs_rms.var = mlp.obs_var.astype(np.float64)
+    venv.obs_rms.mean = mean.astype(np.float64)
+    venv.obs_rms.var = var.astype(np.float64)
     venv.obs_rms.count = float(mlp.meta.get("steps", 1e6))
 
 
@@ -237,7 +276,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0,
           init_from: Path | None = None, critic_warmup: int = 131_072,
           residual_scale: float = RESIDUAL_SCALE, gamma: float = GAMMA,
-          tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT) -> dict:  # fmt: skip
+          tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
+          history: int = HISTORY) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -255,7 +295,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
 
     ``residual_scale``: the residual's range in action units (recorded in the written
     file, which the expert then applies); a resumed run keeps its checkpoint's, and so its
-    ``gamma``, ``tracking_weight`` and ``contact_weight`` (the reward's, :func:`reward`).
+    ``gamma``, ``tracking_weight`` and ``contact_weight`` (the reward's, :func:`reward`)
+    and ``history`` (the sensor history the residual sees, :class:`SensorHistory`).
     """
     import torch
     from stable_baselines3 import PPO
@@ -268,6 +309,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         raise ValueError(f"steps and num_envs must be positive, got {steps=} {num_envs=}")
     if not 0.0 < gamma < 1.0:
         raise ValueError(f"gamma (PPO's discount) must be in (0, 1), got {gamma!r}; the default is {GAMMA}")
+    _check_history(history)
     torch.set_num_threads(threads or 1)
     ckpt = Path(work_dir) / skill
     model_file, norm_file, log_file = ckpt / "model.zip", ckpt / "vecnormalize.pkl", ckpt / "log.jsonl"
@@ -276,17 +318,23 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     resuming = model_file.exists() and norm_file.exists()
     # the warm start is read before anything is written: an unreadable file leaves no trace
     init_mlp = ResidualMLP.load(init_from) if init_from is not None and not resuming else None
+    if init_mlp is not None and init_mlp.meta.get("history", HISTORY) > history:
+        raise ValueError(
+            f"cannot warm-start from a residual with a sensor history of {init_mlp.meta['history']} steps into a "
+            f"run with {history}; use --history {init_mlp.meta['history']} or more"
+        )
     ckpt.mkdir(parents=True, exist_ok=True)
-    if resuming:  # checkpoints from before recipe.json were all trained at the default scale
-        recipe = json.loads(recipe_file.read_text()) if recipe_file.exists() else {}
-        residual_scale = recipe.get("residual_scale", RESIDUAL_SCALE)
-        gamma = recipe.get("gamma", GAMMA)
-        tracking_weight = recipe.get("tracking_weight", TRACKING_WEIGHT)
-        contact_weight = recipe.get("contact_weight", CONTACT_WEIGHT)
+    recipe = {"residual_scale": residual_scale, "gamma": gamma, "tracking_weight": tracking_weight,
+              "contact_weight": contact_weight, "history": history}  # fmt: skip
+    if resuming:  # the checkpoint's recipe; an entry older checkpoints lack was trained at its default
+        saved = json.loads(recipe_file.read_text()) if recipe_file.exists() else {}
+        recipe = {k: saved.get(k, default) for k, default in RECIPE_DEFAULTS.items()}
+    gamma = recipe["gamma"]
     env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
-                           push_interval=push_interval, residual_scale=residual_scale,
-                           tracking_weight=tracking_weight, contact_weight=contact_weight)  # fmt: skip
-    residual_scale = env.residual_scale
+                           push_interval=push_interval, residual_scale=recipe["residual_scale"],
+                           tracking_weight=recipe["tracking_weight"], contact_weight=recipe["contact_weight"],
+                           history=recipe["history"])  # fmt: skip
+    recipe["residual_scale"] = residual_scale = env.residual_scale
     if resuming:
         venv = VecNormalize.load(str(norm_file), env)
         venv.training = True
@@ -301,12 +349,10 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
                     policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
                                    "activation_fn": torch.nn.Tanh})  # fmt: skip
         done_steps = 0
-        recipe_file.write_text(json.dumps({"residual_scale": residual_scale, "gamma": gamma,
-                                           "tracking_weight": tracking_weight,
-                                           "contact_weight": contact_weight}))  # fmt: skip
+        recipe_file.write_text(json.dumps(recipe))
         init_file.unlink(missing_ok=True)  # a record left by an earlier run of this folder
         if init_mlp is not None:
-            _warm_start(model, venv, init_mlp, residual_scale)
+            _warm_start(model, venv, init_mlp, residual_scale, env.history.length)
             init_file.write_text(json.dumps({"sha256": init_mlp.digest, "steps": int(init_mlp.meta.get("steps", 0)),
                                              "path": str(init_from)}))  # fmt: skip
     init = json.loads(init_file.read_text()) if init_file.exists() else None
@@ -355,8 +401,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     seconds = time.perf_counter() - start
     total = int(model.num_timesteps) + (init["steps"] if init else 0)
     meta = {"skill": skill, "steps": total, "num_envs": num_envs, "randomization": randomization,
-            "seed": seed, "residual_scale": residual_scale, "gamma": gamma, "tracking_weight": tracking_weight,
-            "contact_weight": contact_weight, "push_interval": push_interval,
+            "seed": seed, **recipe, "push_interval": push_interval,
             "gait_params": dataclasses.asdict(env.expert.params)}  # fmt: skip
     if init:
         meta["init_from"] = init
