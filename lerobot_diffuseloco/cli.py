@@ -260,8 +260,8 @@ def build_parser() -> argparse.ArgumentParser:
                     f"{CONTACT_WEIGHT}); heavier holds the gait at a wide --residual-scale")  # fmt: skip
     tr.add_argument("--history", type=int, default=HISTORY,
                     help=f"residual: control steps of sensor readings it sees, this one and those before (default "
-                    f"{HISTORY}); more lets it filter the sensor noise; a warm start from a shorter one starts "
-                    "the same")  # fmt: skip
+                    f"{HISTORY}); more is meant to let it filter the sensor noise (for turn_right it did not, "
+                    "docs/experts.md); a warm start from a shorter one starts the same")  # fmt: skip
     tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "
