@@ -162,7 +162,7 @@ def read_description(root: Path) -> dict[str, Any] | None:
 
 
 def expert_description(skills: Sequence[str]) -> dict[str, Any]:
-    """Each expert's class, gait parameters, residual (file digest) and command range (as collected)."""
+    """Each expert's class, gait parameters, residual and gyro estimator (file digests) and command range."""
     from gym_legged.go1.experts import make_expert
 
     out = {}
@@ -180,6 +180,9 @@ def expert_description(skills: Sequence[str]) -> dict[str, Any]:
         residual = getattr(e, "residual", None)
         if residual is not None:
             out[s]["residual"] = {"sha256": residual.digest, "steps": residual.meta.get("steps")}
+        estimator = getattr(e, "estimator", None)
+        if estimator is not None:  # the residual's meta names it too; here for a reader of the manifest
+            out[s]["estimator"] = {"sha256": estimator.digest, "window": estimator.window}
     return json.loads(json.dumps(out))  # JSON types (lists, not tuples), as stored in the manifest
 
 

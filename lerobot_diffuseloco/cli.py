@@ -87,6 +87,33 @@ def _init_from(folder: str | None, skill: str) -> Path | None:
     return path
 
 
+def _estimator_file(folder: str | None, skill: str) -> Path | None:
+    """``folder/<skill>.npz`` for ``--estimator``; a clear error when it is missing."""
+    if folder is None:
+        return None
+    from gym_legged.go1.estimator import estimator_path
+
+    path = estimator_path(skill, Path(folder))
+    if not path.is_file():
+        raise ValueError(f"--estimator {folder}: no {path.name} there; fit one with diffuseloco fit-estimator "
+                         f"--skills {skill} --out {folder}")  # fmt: skip
+    return path
+
+
+def _fit_estimator(args: argparse.Namespace) -> int:
+    from gym_legged.go1.estimator import estimator_path, fit_estimator
+    from gym_legged.go1.skills import check_skill
+
+    for skill in args.skills:
+        check_skill(skill)
+    for skill in args.skills:
+        est = fit_estimator(skill, batches=args.batches, num_envs=args.robots, steps=args.steps, window=args.window,
+                            seed=args.seed, residual_dir=Path(args.residual_dir))  # fmt: skip
+        path = est.save(estimator_path(skill, Path(args.out)))
+        print(f"{skill}: {est.meta['samples']:,} samples, window {est.window} -> {path}")
+    return 0
+
+
 def _ensemble_residuals(args: argparse.Namespace) -> int:
     from gym_legged.go1.residual import ResidualEnsemble, ResidualMLP, residual_path
 
@@ -126,7 +153,8 @@ def _train_experts(args: argparse.Namespace) -> int:
                                     init_from=_init_from(args.init_from, skill),
                                     residual_scale=args.residual_scale, gamma=args.gamma,
                                     tracking_weight=args.tracking_weight,
-                                    contact_weight=args.contact_weight, history=args.history)  # fmt: skip
+                                    contact_weight=args.contact_weight, history=args.history,
+                                    estimator=_estimator_file(args.estimator, skill))  # fmt: skip
             print(f"{skill}: {result['steps']:,} env steps, {result['seconds_this_run']:.0f} s this run -> "
                   f"{result['out']}")  # fmt: skip
         return 0
@@ -262,6 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"residual: control steps of sensor readings it sees, this one and those before (default "
                     f"{HISTORY}); more is meant to let it filter the sensor noise (for turn_right it did not, "
                     "docs/experts.md); a warm start from a shorter one starts the same")  # fmt: skip
+    tr.add_argument("--estimator", default=None, metavar="DIR", help="residual: train generator and residual on "
+                    "the gyro estimate of DIR/<skill>.npz (written by fit-estimator, e.g. the shipped "
+                    "gym_legged/go1/estimators); the expert then runs with the shipped one, which must be "
+                    "it")  # fmt: skip
     tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "
@@ -269,6 +301,24 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--init-from", default=None, metavar="DIR", help="residual: warm-start new runs from the "
                     "residuals in DIR (e.g. the shipped folder); --steps then counts the new steps only")  # fmt: skip
     tr.set_defaults(func=_train_experts)
+
+    from gym_legged.go1.estimator import ESTIMATOR_DIR, WINDOW
+
+    fe = sub.add_parser(
+        "fit-estimator",
+        help="fit the experts' gyro estimator (ridge regression on shifted rollouts of the expert; docs/experts.md)",
+    )
+    fe.add_argument("--skills", nargs="+", required=True, metavar="SKILL", help=f"of: {' '.join(SKILLS)}")
+    fe.add_argument("--out", default=str(ESTIMATOR_DIR), help="folder of the <skill>.npz files (default: the shipped "
+                    "one)")  # fmt: skip
+    fe.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="the residuals of the experts rolled out "
+                    "(default: the shipped ones)")  # fmt: skip
+    fe.add_argument("--batches", type=int, default=4, help="rollouts of --robots robots each (default 4)")
+    fe.add_argument("--robots", type=int, default=64, help="robots per rollout (default 64)")
+    fe.add_argument("--steps", type=int, default=500, help="control steps per rollout (default 500, 10 s)")
+    fe.add_argument("--window", type=int, default=WINDOW, help=f"control steps of readings it sees (default {WINDOW})")
+    fe.add_argument("--seed", type=int, default=1000, help="seed of the first rollout (default 1000)")
+    fe.set_defaults(func=_fit_estimator)
 
     en = sub.add_parser(
         "ensemble-residuals",

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gym_legged.go1.estimator import GyroEstimator, estimator_path
 from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert, trained_params
 from gym_legged.go1.skills import check_skill
 from gym_legged.policy import LocomotionPolicy
@@ -302,7 +303,13 @@ class ResidualEnsemble:
 
     #: The entries the members must agree on, and the ensemble's meta repeats (with the
     #: value a member's meta without the entry stands for).
-    SHARED = {"skill": None, "residual_scale": RESIDUAL_SCALE, "history": HISTORY, "gait_params": None}
+    SHARED = {
+        "skill": None,
+        "residual_scale": RESIDUAL_SCALE,
+        "history": HISTORY,
+        "gait_params": None,
+        "estimator": None,
+    }
 
     def __init__(self, members, meta: dict | None = None, sources: list[str] | None = None) -> None:
         members = list(members)
@@ -313,8 +320,8 @@ class ResidualEnsemble:
             if any(v != values[0] for v in values[1:]):
                 raise ValueError(
                     f"the ensemble's members differ in {key!r} ({values}); every member must be trained for the "
-                    f"same skill, at the same residual scale, with the same sensor history, on the same gait "
-                    f"parameters"
+                    f"same skill, at the same residual scale, with the same sensor history and gyro estimator, "
+                    f"on the same gait parameters"
                 )
         self.members = members
         first = members[0].meta
@@ -374,9 +381,16 @@ def load_residual(path: Path) -> ResidualMLP | ResidualEnsemble:
 
 
 class ResidualExpert(LocomotionPolicy):
-    """A gait expert plus its trained residual (see the module docstring)."""
+    """A gait expert plus its trained residual (see the module docstring).
 
-    def __init__(self, skill: str, residual: ResidualMLP | ResidualEnsemble, expert: GaitExpert | None = None) -> None:
+    A residual trained with a gyro estimator (``meta["estimator"]``, see
+    :mod:`gym_legged.go1.estimator`) runs with it: ``estimator`` if given, else the
+    shipped one of the skill; its sha256 must be the one the residual records. Generator
+    and residual then both see the estimated gyro.
+    """
+
+    def __init__(self, skill: str, residual: ResidualMLP | ResidualEnsemble, expert: GaitExpert | None = None,
+                 estimator: GyroEstimator | None = None) -> None:  # fmt: skip
         self.skill = check_skill(skill)
         self.name = f"expert:{skill}"
         self.expert = expert or GaitExpert(skill, trained_params(skill))
@@ -398,6 +412,7 @@ class ResidualExpert(LocomotionPolicy):
         self.scale = float(self.scale)
         self.residual = residual
         self.history = SensorHistory(residual.meta.get("history", HISTORY))
+        self.estimator = _residual_estimator(skill, residual.meta.get("estimator"), estimator)
         self.reset(1)
 
     @property
@@ -408,15 +423,49 @@ class ResidualExpert(LocomotionPolicy):
     def reset(self, num_envs: int) -> None:
         self.expert.reset(num_envs)
         self.history.reset(num_envs)
+        if self.estimator is not None:
+            self.estimator.reset(num_envs)
 
     def reset_envs(self, idx: np.ndarray) -> None:
         self.expert.reset_envs(idx)
         self.history.reset_envs(idx)
+        if self.estimator is not None:
+            self.estimator.reset_envs(idx)
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        if self.estimator is not None:
+            obs = self.estimator(obs)
         base = self.expert.act(obs)
         res = self.residual(residual_input(self.expert, self.history, obs, base))
         return np.clip(base + self.scale * res, -1.0, 1.0).astype(np.float32)
+
+
+def _residual_estimator(skill: str, record: dict | None, given: GyroEstimator | None) -> GyroEstimator | None:
+    """The estimator a residual with ``meta["estimator"] = record`` runs with (``None`` for none)."""
+    if record is None:
+        if given is not None:
+            raise ValueError(
+                f"the {skill} residual was trained without a gyro estimator; run it without one, or retrain it "
+                f"with diffuseloco train-experts --skills {skill} --estimator DIR"
+            )
+        return None
+    if given is None:
+        path = estimator_path(skill)
+        if not path.exists():
+            raise ValueError(
+                f"the {skill} residual was trained with a gyro estimator (sha256 {record.get('sha256', '?')[:8]}...), "
+                f"and {str(path)!r} does not exist; pass the estimator it was trained with, or retrain the residual "
+                f"without --estimator"
+            )
+        given = GyroEstimator.load(path)
+    if given.digest != record.get("sha256") or given.window != record.get("window"):
+        raise ValueError(
+            f"the {skill} residual was trained with the gyro estimator sha256 {str(record.get('sha256'))[:8]}... "
+            f"(window {record.get('window')}), not this one ({str(given.digest)[:8]}..., window {given.window}); "
+            f"restore that estimator, or retrain the residual on this one (diffuseloco train-experts --skills "
+            f"{skill} --estimator DIR)"
+        )
+    return given
 
 
 def residual_path(skill: str, directory: Path = RESIDUAL_DIR) -> Path:

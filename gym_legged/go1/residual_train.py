@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from gym_legged.go1.estimator import GyroEstimator
 from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert, trained_params
 from gym_legged.go1.residual import (
     CONTACT_WEIGHT,
@@ -88,7 +89,7 @@ class ResidualTrainEnv(VecEnv):
                  seed: int = 0, num_threads: int | None = None, command_interval: tuple[float, float] = (1.0, 4.0),
                  push_interval: float | None = 2.0, residual_scale: float = RESIDUAL_SCALE,
                  tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
-                 history: int = HISTORY) -> None:  # fmt: skip
+                 history: int = HISTORY, estimator: GyroEstimator | None = None) -> None:  # fmt: skip
         import gymnasium as gym
         from gymnasium import spaces
 
@@ -114,6 +115,7 @@ class ResidualTrainEnv(VecEnv):
             )
         self.contact_weight = float(contact_weight)
         self.history = SensorHistory(_check_history(history))
+        self.estimator = estimator
         obs_space = spaces.Box(-np.inf, np.inf, shape=(input_width(history),), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, shape=(12,), dtype=np.float32)
         self.render_mode = None
@@ -128,9 +130,9 @@ class ResidualTrainEnv(VecEnv):
         self.completed: list[dict[str, float]] = []
 
     def _refresh(self, obs) -> np.ndarray:
-        self._obs = obs
-        self._base = self.expert.act(obs)
-        self._feat = residual_input(self.expert, self.history, obs, self._base)
+        self._obs = obs if self.estimator is None else self.estimator(obs)
+        self._base = self.expert.act(self._obs)
+        self._feat = residual_input(self.expert, self.history, self._obs, self._base)
         return self._feat
 
     def reset(self):
@@ -138,6 +140,8 @@ class ResidualTrainEnv(VecEnv):
         self.seed_base += 1
         self.expert.reset(self.num_envs)
         self.history.reset(self.num_envs)
+        if self.estimator is not None:
+            self.estimator.reset(self.num_envs)
         self._last_res[:] = 0.0
         return self._refresh(obs)
 
@@ -169,7 +173,9 @@ class ResidualTrainEnv(VecEnv):
             # Reset the finished robots on the spot; the expert's clock for the others must
             # not advance twice, so their state is put back after the second act().
             fresh, _ = self.env.reset(options={"reset_mask": done})
-            merged = {k: np.where(done[:, None], fresh[k], obs[k]) for k in obs}
+            merged = {k: np.where(done[:, None], fresh[k], self._obs[k]) for k in obs}
+            if self.estimator is not None:
+                merged["robot_io"][idx, :3] = self.estimator.restart(fresh, idx)
             keep = {k: getattr(self.expert, k).copy() for k in _EXPERT_STATE}
             base = self._base.copy()
             self.expert.reset_envs(idx)
@@ -209,7 +215,8 @@ class ResidualTrainEnv(VecEnv):
 #: The entries of a run's recipe (``recipe.json`` in its work folder) that a resumed run
 #: keeps, with the value a checkpoint written before the entry existed was trained at.
 RECIPE_DEFAULTS = {"residual_scale": RESIDUAL_SCALE, "gamma": GAMMA, "tracking_weight": TRACKING_WEIGHT,
-                   "contact_weight": CONTACT_WEIGHT, "history": HISTORY}  # fmt: skip
+                   "contact_weight": CONTACT_WEIGHT, "history": HISTORY, "estimator": None,
+                   "estimator_path": None}  # fmt: skip
 
 
 def _check_history(history) -> int:
@@ -277,7 +284,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           init_from: Path | None = None, critic_warmup: int = 131_072,
           residual_scale: float = RESIDUAL_SCALE, gamma: float = GAMMA,
           tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
-          history: int = HISTORY) -> dict:  # fmt: skip
+          history: int = HISTORY, estimator: Path | None = None) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -297,6 +304,12 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     file, which the expert then applies); a resumed run keeps its checkpoint's, and so its
     ``gamma``, ``tracking_weight`` and ``contact_weight`` (the reward's, :func:`reward`)
     and ``history`` (the sensor history the residual sees, :class:`SensorHistory`).
+
+    ``estimator``: a :class:`~gym_legged.go1.estimator.GyroEstimator` file; generator and
+    residual are then trained on its estimate of the gyro, and the written residual
+    records its sha256 (the expert runs it with the skill's shipped estimator, which must
+    be that one). A resumed run keeps its checkpoint's estimator and checks the file's
+    sha256.
     """
     import torch
     from stable_baselines3 import PPO
@@ -316,6 +329,28 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     init_file = ckpt / "init_from.json"  # the warm start's record, so that a resumed run still knows it
     recipe_file = ckpt / "recipe.json"  # what a resumed run must keep
     resuming = model_file.exists() and norm_file.exists()
+    saved = json.loads(recipe_file.read_text()) if resuming and recipe_file.exists() else {}
+    est_record, est_path = saved.get("estimator"), saved.get("estimator_path")
+    if est_record is not None and estimator is not None and Path(estimator) != Path(est_path):
+        raise ValueError(
+            f"{ckpt} was trained with the estimator {est_path!r}, not {str(estimator)!r}; resume with "
+            f"--estimator {Path(est_path).parent} or start a new --work-dir"
+        )
+    if resuming and est_record is None and estimator is not None:
+        raise ValueError(f"{ckpt} was trained without an estimator; resume without --estimator or start a new "
+                         f"--work-dir")  # fmt: skip
+    est = None
+    if est_record is not None or (not resuming and estimator is not None):
+        est = GyroEstimator.load(est_path if est_record else estimator)  # read before anything is written
+        if est_record is not None and est.digest != est_record["sha256"]:
+            raise ValueError(
+                f"{est_path!r} has changed since {ckpt} was trained on it (sha256 {est.digest[:8]}... "
+                f"against {est_record['sha256'][:8]}...); restore it or start a new --work-dir"
+            )
+        if est.meta.get("skill", skill) != skill:
+            raise ValueError(
+                f"the estimator {str(estimator or est_path)!r} was fitted for {est.meta['skill']}, not {skill}"
+            )
     # the warm start is read before anything is written: an unreadable file leaves no trace
     init_mlp = ResidualMLP.load(init_from) if init_from is not None and not resuming else None
     if init_mlp is not None and init_mlp.meta.get("history", HISTORY) > history:
@@ -325,15 +360,16 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         )
     ckpt.mkdir(parents=True, exist_ok=True)
     recipe = {"residual_scale": residual_scale, "gamma": gamma, "tracking_weight": tracking_weight,
-              "contact_weight": contact_weight, "history": history}  # fmt: skip
+              "contact_weight": contact_weight, "history": history,
+              "estimator": None if est is None else est.record(estimator),
+              "estimator_path": None if est is None else str(estimator)}  # fmt: skip
     if resuming:  # the checkpoint's recipe; an entry older checkpoints lack was trained at its default
-        saved = json.loads(recipe_file.read_text()) if recipe_file.exists() else {}
         recipe = {k: saved.get(k, default) for k, default in RECIPE_DEFAULTS.items()}
     gamma = recipe["gamma"]
     env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
                            push_interval=push_interval, residual_scale=recipe["residual_scale"],
                            tracking_weight=recipe["tracking_weight"], contact_weight=recipe["contact_weight"],
-                           history=recipe["history"])  # fmt: skip
+                           history=recipe["history"], estimator=est)  # fmt: skip
     recipe["residual_scale"] = residual_scale = env.residual_scale
     if resuming:
         venv = VecNormalize.load(str(norm_file), env)
