@@ -74,30 +74,42 @@ def _parse_overrides(items: list[str] | None) -> dict:
     return out
 
 
-def _init_from(folder: str | None, skill: str) -> Path | None:
-    """``folder/<skill>.npz`` for ``--init-from``; a clear error when it is missing."""
+def _skill_file(flag: str, folder: str | None, skill: str, hint: str) -> Path | None:
+    """``folder/<skill>.npz`` for ``flag``; a clear error (ending with ``hint``) when it is missing."""
     if folder is None:
         return None
-    from gym_legged.go1.residual import residual_path
-
-    path = residual_path(skill, Path(folder))
+    path = Path(folder) / f"{skill}.npz"
     if not path.is_file():
-        raise ValueError(f"--init-from {folder}: no {path.name} there (a folder of trained residuals, e.g. the shipped "
-                         f"gym_legged/go1/residuals)")  # fmt: skip
+        raise ValueError(f"{flag} {folder}: no {path.name} there{hint}")
     return path
+
+
+def _init_from(folder: str | None, skill: str) -> Path | None:
+    return _skill_file("--init-from", folder, skill, " (a folder of trained residuals, e.g. the shipped "
+                       "gym_legged/go1/residuals)")  # fmt: skip
 
 
 def _estimator_file(folder: str | None, skill: str) -> Path | None:
-    """``folder/<skill>.npz`` for ``--estimator``; a clear error when it is missing."""
-    if folder is None:
-        return None
-    from gym_legged.go1.estimator import estimator_path
+    return _skill_file("--estimator", folder, skill, f"; fit one with diffuseloco fit-estimator --skills {skill} "
+                       f"--out {folder}")  # fmt: skip
 
-    path = estimator_path(skill, Path(folder))
-    if not path.is_file():
-        raise ValueError(f"--estimator {folder}: no {path.name} there; fit one with diffuseloco fit-estimator "
-                         f"--skills {skill} --out {folder}")  # fmt: skip
-    return path
+
+def _check_not_depended_on(path: Path, skill: str, residual_dir: Path) -> None:
+    """Refuse to overwrite the estimator file that the skill's residual in ``residual_dir`` was trained on."""
+    import hashlib
+
+    from gym_legged.go1.residual import load_residual, residual_path
+
+    source = residual_path(skill, residual_dir)
+    if not (path.is_file() and source.is_file()):
+        return
+    record = load_residual(source).meta.get("estimator") or {}
+    if record.get("sha256") == hashlib.sha256(path.read_bytes()).hexdigest():
+        raise ValueError(
+            f"{path} is the estimator the {skill} residual in {residual_dir} was trained on, and that expert runs "
+            f"only with it; write the new one elsewhere (--out DIR), then retrain the residual on it "
+            f"(diffuseloco train-experts --skills {skill} --estimator DIR) and copy both in"
+        )
 
 
 def _fit_estimator(args: argparse.Namespace) -> int:
@@ -106,6 +118,7 @@ def _fit_estimator(args: argparse.Namespace) -> int:
 
     for skill in args.skills:
         check_skill(skill)
+        _check_not_depended_on(estimator_path(skill, Path(args.out)), skill, Path(args.residual_dir))
     for skill in args.skills:
         est = fit_estimator(skill, batches=args.batches, num_envs=args.robots, steps=args.steps, window=args.window,
                             seed=args.seed, residual_dir=Path(args.residual_dir))  # fmt: skip

@@ -211,6 +211,11 @@ def test_cli_fits_an_estimator_and_trains_on_it(tmp_path, capsys):
     assert f"--estimator {tmp_path}: no turn_right.npz there; fit one with diffuseloco fit-estimator" in (
         capsys.readouterr().err
     )
+    # The estimator a trained residual depends on is not overwritten.
+    assert main(["fit-estimator", "--skills", "turn_right", "--steps", "30", "--out", str(tmp_path / "est"),
+                 "--residual-dir", str(tmp_path / "out")]) == 2  # fmt: skip
+    assert "is the estimator the turn_right residual in" in capsys.readouterr().err
+    assert GyroEstimator.load(tmp_path / "est" / "turn_right.npz").digest == est.digest
     assert main(["fit-estimator", "--skills", "gallop"]) == 2
     assert "unknown skill 'gallop'" in capsys.readouterr().err
 
