@@ -75,10 +75,13 @@ class GyroEstimator:
     def reset_envs(self, idx: np.ndarray) -> None:
         self.fresh[idx] = True
 
-    def _estimate(self, goal: np.ndarray, rows) -> np.ndarray:
+    def features(self, goal: np.ndarray, rows) -> np.ndarray:
+        """The regression's input for robots ``rows`` (their windows as kept, newest first; ``goal`` theirs)."""
         buf = self.buf[:, rows]
-        feats = np.concatenate([*buf, np.asarray(goal, dtype=np.float64), np.ones((buf.shape[1], 1))], axis=1)
-        return feats @ self.weights
+        return np.concatenate([*buf, np.asarray(goal, dtype=np.float64), np.ones((buf.shape[1], 1))], axis=1)
+
+    def _estimate(self, goal: np.ndarray, rows) -> np.ndarray:
+        return self.features(goal, rows) @ self.weights
 
     def __call__(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Keep this step's readings; return ``obs`` with robot_io 0-2 the estimate (a new dict and array)."""
@@ -161,7 +164,7 @@ def fit_estimator(skill: str, batches: int = 4, num_envs: int = 64, steps: int =
     vx, vy, wz = SKILL_COMMAND_RANGES[skill]
     width = IO * window + 4
     gram, cross, samples = np.zeros((width, width)), np.zeros((width, 3)), 0
-    fitter = GyroEstimator(np.zeros((width, 3)), window)  # its buffer builds the features
+    fitter = GyroEstimator(np.zeros((width, 3)), window)  # only its window and features are used
     bar = tqdm(total=batches * steps, desc=f"estimator {skill}", unit="step", unit_scale=True, disable=not progress)
     for b in range(batches):
         env = gym.make_vec("Go1Locomotion-v0", num_envs=num_envs, randomization=randomization, vx_range=vx,
@@ -176,8 +179,7 @@ def fit_estimator(skill: str, batches: int = 4, num_envs: int = 64, steps: int =
             alive &= ~fell
             fitter(obs)
             if t >= warmup and alive.any():
-                buf = fitter.buf[:, alive]
-                x = np.concatenate([*buf, obs["goal"][alive], np.ones((int(alive.sum()), 1))], axis=1)
+                x = fitter.features(obs["goal"][alive], alive)
                 gram += x.T @ x
                 cross += x.T @ info["base_ang_vel"][alive]
                 samples += len(x)
