@@ -30,6 +30,7 @@ import numpy as np
 
 from gym_legged.go1 import constants as c
 from gym_legged.go1 import kinematics as kin
+from gym_legged.go1.estimator import VELOCITY_KEY
 from gym_legged.go1.skills import SKILLS, check_skill
 from gym_legged.policy import LocomotionPolicy
 
@@ -170,7 +171,10 @@ class GaitExpert(LocomotionPolicy):
         stance = self.prev_mid_stance
         count = stance.sum(1, keepdims=True)
         v_meas = (ground_vel[..., :2] * stance[..., None]).sum(1) / np.maximum(count, 1)
-        self.v_est += 0.15 * (p.velocity_scale * v_meas - self.v_est)
+        if VELOCITY_KEY in obs:  # a learned estimate (gym_legged.go1.estimator) in its place
+            self.v_est = np.array(obs[VELOCITY_KEY], dtype=np.float64)
+        else:
+            self.v_est += 0.15 * (p.velocity_scale * v_meas - self.v_est)
         self.prev_feet = feet
 
         # Speed loop: integrate the error on the commanded planar velocity.
