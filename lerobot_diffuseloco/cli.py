@@ -121,7 +121,8 @@ def _fit_estimator(args: argparse.Namespace) -> int:
         _check_not_depended_on(estimator_path(skill, Path(args.out)), skill, Path(args.residual_dir))
     for skill in args.skills:
         est = fit_estimator(skill, batches=args.batches, num_envs=args.robots, steps=args.steps, window=args.window,
-                            seed=args.seed, residual_dir=Path(args.residual_dir), velocity=args.velocity)  # fmt: skip
+                            seed=args.seed, residual_dir=Path(args.residual_dir), velocity=args.velocity,
+                            command=not args.no_command)  # fmt: skip
         path = est.save(estimator_path(skill, Path(args.out)))
         print(f"{skill}: {est.meta['samples']:,} samples, window {est.window}, {est.meta['targets']} -> {path}")
     return 0
@@ -336,6 +337,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also estimate the planar base velocity, which the gait "
         "generator then uses in place of its leg-kinematics estimate",
+    )
+    fe.add_argument(
+        "--no-command",
+        action="store_true",
+        help="leave the command out of its inputs: the estimate then rests on the sensors alone",
     )
     fe.set_defaults(func=_fit_estimator)
 

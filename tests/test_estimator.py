@@ -129,13 +129,16 @@ def test_fitted_estimator_tracks_the_true_yaw_rate_better_than_the_noisy_gyro():
         fit_estimator("gallop")
 
 
-def test_fitted_velocity_estimate_beats_the_generators_leg_kinematics():
+@pytest.mark.parametrize("command", [True, False], ids=["with-command", "sensors-only"])
+def test_fitted_velocity_estimate_beats_the_generators_leg_kinematics(command):
     import gymnasium as gym
 
     import gym_legged  # noqa: F401
 
-    est = fit_estimator("trot", batches=1, num_envs=16, steps=100, window=1, velocity=True, progress=False)
-    assert est.velocity and est.meta["targets"] == "gyro+velocity"
+    est = fit_estimator("trot", batches=1, num_envs=16, steps=100, window=1, velocity=True, command=command,
+                        progress=False)  # fmt: skip
+    assert est.velocity and est.meta["targets"] == "gyro+velocity" and est.meta["command"] is command
+    assert bool((est.weights[IO : IO + 3] != 0).any()) is command  # the command's columns
     env = gym.make_vec("Go1Locomotion-v0", num_envs=16, randomization="shifted", vx_range=(0.5, 0.5),
                        vy_range=(0.0, 0.0), wz_range=(0.0, 0.0))  # fmt: skip
     policy = make_expert("trot")  # the shipped trot, on the generator's own estimate
@@ -151,8 +154,9 @@ def test_fitted_velocity_estimate_beats_the_generators_leg_kinematics():
             est_err.append(seen[VELOCITY_KEY] - info["base_lin_vel"][:, :2])
     env.close()
     kin, fit = (np.sqrt(np.mean(np.square(e), axis=(0, 1))) for e in (kin_err, est_err))
-    # Measured in this set-up: forward 0.083 m/s rms from the legs, 0.046 fitted; sideways 0.037 / 0.025.
-    assert (fit < 0.8 * kin).all(), (kin, fit)
+    # Measured in this set-up (m/s rms, forward / sideways): from the legs 0.083 / 0.037,
+    # fitted 0.046 / 0.025 with the command among the inputs, 0.071 / 0.025 without it.
+    assert (fit < (0.8 if command else 0.93) * kin).all(), (kin, fit)
 
 
 def _mlp(meta, seed=0):
@@ -276,6 +280,11 @@ def test_cli_fits_an_estimator_and_trains_on_it(tmp_path, capsys):
     assert "turn_right: 40 samples, window 2, gyro ->" in capsys.readouterr().out
     est = GyroEstimator.load(tmp_path / "est" / "turn_right.npz")
     assert est.window == 2 and est.meta["batches"] == 1 and est.meta["num_envs"] == 4
+    assert main(["fit-estimator", "--skills", "trot", "--batches", "1", "--robots", "4", "--steps", "30",
+                 "--velocity", "--no-command", "--out", str(tmp_path / "vel")]) == 0  # fmt: skip
+    assert "trot: 40 samples, window 8, gyro+velocity ->" in capsys.readouterr().out
+    vel = GyroEstimator.load(tmp_path / "vel" / "trot.npz")
+    assert vel.velocity and not vel.meta["command"] and not est.velocity and est.meta["command"]
     args = ["train-experts", "--skills", "turn_right", "--steps", "128", "--robots-rl", "4", "--threads", "1",
             "--work-dir", str(tmp_path / "work"), "--residual-dir", str(tmp_path / "out")]  # fmt: skip
     assert main([*args, "--estimator", str(tmp_path / "est")]) == 0

@@ -167,7 +167,7 @@ class GyroEstimator:
 
 def fit_estimator(skill: str, batches: int = 4, num_envs: int = 64, steps: int = 500, window: int = WINDOW,
                   ridge: float = 1e-6, seed: int = 1000, randomization: str = "shifted",
-                  residual_dir: Path | None = None, velocity: bool = False,
+                  residual_dir: Path | None = None, velocity: bool = False, command: bool = True,
                   progress: bool = True) -> GyroEstimator:  # fmt: skip
     """Fit a :class:`GyroEstimator` to rollouts of ``skill``'s expert (its shipped residual by default).
 
@@ -177,7 +177,10 @@ def fit_estimator(skill: str, batches: int = 4, num_envs: int = 64, steps: int =
     left out from that step on, and each robot's first 20 steps. The target is the
     simulator's exact base angular velocity of the step, and with ``velocity`` its planar
     base velocity too (body frame); ``ridge`` times the number of samples is added to the
-    normal equations' diagonal.
+    normal equations' diagonal. ``command=False`` leaves the command out (its weights are
+    zero), so the estimate rests on the sensors alone: one that leans on the command
+    believes a robot that falls short of it closer to it than it is, and the closed loop
+    then leaves that error standing (docs/experts.md, the velocity estimate).
     """
     import gymnasium as gym
     from tqdm import tqdm
@@ -225,8 +228,13 @@ def fit_estimator(skill: str, batches: int = 4, num_envs: int = 64, steps: int =
             bar.update()
         env.close()
     bar.close()
-    weights = np.linalg.solve(gram + ridge * samples * np.eye(width), cross)
+    used = np.ones(width, dtype=bool)
+    if not command:
+        used[IO * window : IO * window + 3] = False  # the command's columns
+    weights = np.zeros((width, outputs))
+    weights[used] = np.linalg.solve(gram[np.ix_(used, used)] + ridge * samples * np.eye(used.sum()), cross[used])
     meta = {"skill": skill, "residual_sha256": policy.residual.digest, "randomization": randomization,
             "batches": batches, "num_envs": num_envs, "steps": steps, "seed": seed, "ridge": ridge,
-            "samples": int(samples), "targets": "gyro+velocity" if velocity else "gyro"}  # fmt: skip
+            "samples": int(samples), "targets": "gyro+velocity" if velocity else "gyro",
+            "command": bool(command)}  # fmt: skip
     return GyroEstimator(weights, window, meta)

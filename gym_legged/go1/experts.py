@@ -14,7 +14,8 @@ randomization:
   makes the env's soft loop (Kp 35, Kd 0.5) track like a stiffer one;
 * attitude feedback: stance legs lengthen or shorten to hold the body level;
 * a proprioceptive velocity estimate (stance feet's motion in the body frame, filtered)
-  closes the speed loop with an integrator on the stride.
+  closes the speed loop with an integrator on the stride; an observation carrying a
+  learned estimate (``obs[VELOCITY_KEY]``, :mod:`gym_legged.go1.estimator`) replaces it.
 
 See ``docs/experts.md`` for the reasoning, the measured tables and the parameters.
 """
