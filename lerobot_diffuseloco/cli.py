@@ -121,10 +121,9 @@ def _fit_estimator(args: argparse.Namespace) -> int:
         _check_not_depended_on(estimator_path(skill, Path(args.out)), skill, Path(args.residual_dir))
     for skill in args.skills:
         est = fit_estimator(skill, batches=args.batches, num_envs=args.robots, steps=args.steps, window=args.window,
-                            seed=args.seed, residual_dir=Path(args.residual_dir), velocity=args.velocity,
-                            command=not args.no_command)  # fmt: skip
+                            seed=args.seed, residual_dir=Path(args.residual_dir))  # fmt: skip
         path = est.save(estimator_path(skill, Path(args.out)))
-        print(f"{skill}: {est.meta['samples']:,} samples, window {est.window}, {est.meta['targets']} -> {path}")
+        print(f"{skill}: {est.meta['samples']:,} samples, window {est.window} -> {path}")
     return 0
 
 
@@ -332,17 +331,6 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--steps", type=int, default=500, help="control steps per rollout (default 500, 10 s)")
     fe.add_argument("--window", type=int, default=WINDOW, help=f"control steps of readings it sees (default {WINDOW})")
     fe.add_argument("--seed", type=int, default=1000, help="seed of the first rollout (default 1000)")
-    fe.add_argument(
-        "--velocity",
-        action="store_true",
-        help="also estimate the planar base velocity, which the gait "
-        "generator then uses in place of its leg-kinematics estimate",
-    )
-    fe.add_argument(
-        "--no-command",
-        action="store_true",
-        help="leave the command out of its inputs: the estimate then rests on the sensors alone",
-    )
     fe.set_defaults(func=_fit_estimator)
 
     en = sub.add_parser(

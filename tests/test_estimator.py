@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gym_legged.go1.estimator import IO, VELOCITY_KEY, GyroEstimator, estimator_path, fit_estimator
+from gym_legged.go1.estimator import IO, GyroEstimator, estimator_path, fit_estimator
 from gym_legged.go1.experts import GaitExpert, make_expert
 from gym_legged.go1.residual import ResidualEnsemble, ResidualExpert, ResidualMLP, features, input_width
 
@@ -20,23 +20,13 @@ def _picker(window=3):
     return w
 
 
-def _velocity_picker(window=3):
-    """:func:`_picker` and two velocity columns: (the newest io[6], the oldest io[7] - 1)."""
-    w = np.zeros((IO * window + 4, 5))
-    w[:, :3] = _picker(window)
-    w[6, 3] = 1.0
-    w[IO * (window - 1) + 7, 4] = 1.0
-    w[-1, 4] = -1.0
-    return w
-
-
 def _obs(rng, n=2):
     obs = {"robot_io": rng.normal(size=(n, IO)).astype(np.float32), "goal": np.tile([0.0, 0.0, -0.3], (n, 1))}
     return obs
 
 
-def _saved(tmp_path, skill="turn_right", window=3, name="e", velocity=False):
-    est = GyroEstimator((_velocity_picker if velocity else _picker)(window), window, {"skill": skill})
+def _saved(tmp_path, skill="turn_right", window=3, name="e"):
+    est = GyroEstimator(_picker(window), window, {"skill": skill})
     return GyroEstimator.load(est.save(tmp_path / name / f"{skill}.npz"))
 
 
@@ -69,34 +59,6 @@ def test_estimator_replaces_the_gyro_from_its_window_newest_first_and_restarts_r
         GyroEstimator.load(tmp_path / "bad.npz")
 
 
-def test_velocity_estimator_hands_the_generator_its_planar_velocity(tmp_path):
-    rng = np.random.default_rng(2)
-    est = GyroEstimator(_velocity_picker(), 3, {"skill": "trot"})
-    est = GyroEstimator.load(est.save(tmp_path / "trot.npz"))
-    assert est.velocity and not _saved(tmp_path).velocity
-    a, b = _obs(rng), _obs(rng)
-    out = est(a)
-    assert VELOCITY_KEY not in a and out[VELOCITY_KEY].shape == (2, 2)
-    np.testing.assert_allclose(out[VELOCITY_KEY], np.stack([a["robot_io"][:, 6], a["robot_io"][:, 7] - 1], 1),
-                               rtol=1e-6)  # fmt: skip
-    out = est(b)  # the window moves on: the oldest slot still holds a's reading
-    np.testing.assert_allclose(out[VELOCITY_KEY], np.stack([b["robot_io"][:, 6], a["robot_io"][:, 7] - 1], 1),
-                               rtol=1e-6)  # fmt: skip
-    np.testing.assert_allclose(est.restart(b, np.array([1]))[:, 3:], [[b["robot_io"][1, 6], b["robot_io"][1, 7] - 1]],
-                               rtol=1e-6)  # fmt: skip
-    # The generator takes it as its velocity estimate, unfiltered, and the residual sees it.
-    gen, kin = GaitExpert("trot"), GaitExpert("trot")
-    gen.reset(2)
-    kin.reset(2)
-    base = gen.act(out)
-    kin.act(b)
-    np.testing.assert_allclose(gen.v_est, out[VELOCITY_KEY], rtol=1e-6)
-    assert not np.allclose(kin.v_est, out[VELOCITY_KEY])  # without it: the legs' kinematics
-    np.testing.assert_allclose(features(gen, out, base)[:, -3:-1], out[VELOCITY_KEY], rtol=1e-6)
-    with pytest.raises(ValueError, match=r"expected \(130, 3\) or \(130, 5\)"):
-        GyroEstimator(np.zeros((130, 4)), 3)
-
-
 def test_fitted_estimator_tracks_the_true_yaw_rate_better_than_the_noisy_gyro():
     import gymnasium as gym
 
@@ -127,36 +89,6 @@ def test_fitted_estimator_tracks_the_true_yaw_rate_better_than_the_noisy_gyro():
         fit_estimator("turn_right", steps=20)
     with pytest.raises(ValueError, match="unknown skill 'gallop'"):
         fit_estimator("gallop")
-
-
-@pytest.mark.parametrize("command", [True, False], ids=["with-command", "sensors-only"])
-def test_fitted_velocity_estimate_beats_the_generators_leg_kinematics(command):
-    import gymnasium as gym
-
-    import gym_legged  # noqa: F401
-
-    est = fit_estimator("trot", batches=1, num_envs=16, steps=100, window=1, velocity=True, command=command,
-                        progress=False)  # fmt: skip
-    assert est.velocity and est.meta["targets"] == "gyro+velocity" and est.meta["command"] is command
-    assert bool((est.weights[IO : IO + 3] != 0).any()) is command  # the command's columns
-    env = gym.make_vec("Go1Locomotion-v0", num_envs=16, randomization="shifted", vx_range=(0.5, 0.5),
-                       vy_range=(0.0, 0.0), wz_range=(0.0, 0.0))  # fmt: skip
-    policy = make_expert("trot")  # the shipped trot, on the generator's own estimate
-    obs, _ = env.reset(seed=7)
-    policy.reset(16)
-    est.reset(16)
-    kin_err, est_err = [], []
-    for t in range(100):
-        obs, _, _, _, info = env.step(policy.act(obs))
-        seen = est(obs)
-        if t >= 20:
-            kin_err.append(policy.expert.v_est - info["base_lin_vel"][:, :2])
-            est_err.append(seen[VELOCITY_KEY] - info["base_lin_vel"][:, :2])
-    env.close()
-    kin, fit = (np.sqrt(np.mean(np.square(e), axis=(0, 1))) for e in (kin_err, est_err))
-    # Measured in this set-up (m/s rms, forward / sideways): from the legs 0.083 / 0.037,
-    # fitted 0.046 / 0.025 with the command among the inputs, 0.071 / 0.025 without it.
-    assert (fit < (0.8 if command else 0.93) * kin).all(), (kin, fit)
 
 
 def _mlp(meta, seed=0):
@@ -199,14 +131,11 @@ def test_expert_runs_its_residual_on_the_estimator_it_was_trained_with(tmp_path,
     assert estimator_path("turn_right").name == "turn_right.npz"
 
 
-@pytest.mark.parametrize("velocity", [False, True], ids=["gyro", "gyro+velocity"])
-def test_train_env_feeds_the_estimate_and_restarts_it_for_finished_robots_only(tmp_path, velocity):
-    from gym_legged.go1.residual import FEATURES
+def test_train_env_feeds_the_estimate_and_restarts_it_for_finished_robots_only(tmp_path):
     from gym_legged.go1.residual_train import ResidualTrainEnv
 
-    est, twin = _saved(tmp_path, velocity=velocity), _saved(tmp_path, name="twin", velocity=velocity)
+    est, twin = _saved(tmp_path), _saved(tmp_path, name="twin")
     env = ResidualTrainEnv("turn_right", num_envs=2, episode_s=0.1, num_threads=1, estimator=est)  # 5-step episodes
-    v_cols = slice(FEATURES - 3, FEATURES - 1)  # the generator's velocity estimate among the residual's inputs
     raw = []
     step, reset = env.env.step, env.env.reset
 
@@ -221,25 +150,19 @@ def test_train_env_feeds_the_estimate_and_restarts_it_for_finished_robots_only(t
         return out
 
     env.env.step, env.env.reset = recording_step, recording_reset
-
-    def check(x, seen, rows=slice(None)):
-        np.testing.assert_allclose(x[:, :3], seen["robot_io"][rows, :3], rtol=1e-5)
-        if velocity:
-            np.testing.assert_allclose(x[:, v_cols], seen[VELOCITY_KEY][rows], rtol=1e-5, atol=1e-7)
-
     x = env.reset()
-    check(x, twin(raw[-1]))
+    np.testing.assert_allclose(x[:, :3], twin(raw[-1])["robot_io"][:, :3], rtol=1e-5)
     for _ in range(4):
         x, _, done, _ = env.step(np.zeros((2, 12), dtype=np.float32))
         assert not done.any()
-        check(x, twin(raw[-1]))
+        np.testing.assert_allclose(x[:, :3], twin(raw[-1])["robot_io"][:, :3], rtol=1e-5)
         np.testing.assert_allclose(x[:, 3:IO], raw[-1]["robot_io"][:, 3:], rtol=1e-6)  # the rest as read
     x, _, done, infos = env.step(np.zeros((2, 12), dtype=np.float32))
     assert done.all()  # both robots end their episode together and start again
     last, first = raw[-2], raw[-1]
-    check(infos[0]["terminal_observation"][None], twin(last), rows=[0])
+    np.testing.assert_allclose(infos[0]["terminal_observation"][:3], twin(last)["robot_io"][0, :3], rtol=1e-5)
     fresh = GyroEstimator.load(tmp_path / "twin" / "turn_right.npz")
-    check(x, fresh(first))  # no past for either
+    np.testing.assert_allclose(x[:, :3], fresh(first)["robot_io"][:, :3], rtol=1e-5)  # no past for either
     env.close()
 
 
@@ -277,14 +200,9 @@ def test_cli_fits_an_estimator_and_trains_on_it(tmp_path, capsys):
 
     assert main(["fit-estimator", "--skills", "turn_right", "--batches", "1", "--robots", "4", "--steps", "30",
                  "--window", "2", "--out", str(tmp_path / "est")]) == 0  # fmt: skip
-    assert "turn_right: 40 samples, window 2, gyro ->" in capsys.readouterr().out
+    assert "turn_right: 40 samples, window 2 ->" in capsys.readouterr().out
     est = GyroEstimator.load(tmp_path / "est" / "turn_right.npz")
     assert est.window == 2 and est.meta["batches"] == 1 and est.meta["num_envs"] == 4
-    assert main(["fit-estimator", "--skills", "trot", "--batches", "1", "--robots", "4", "--steps", "30",
-                 "--velocity", "--no-command", "--out", str(tmp_path / "vel")]) == 0  # fmt: skip
-    assert "trot: 40 samples, window 8, gyro+velocity ->" in capsys.readouterr().out
-    vel = GyroEstimator.load(tmp_path / "vel" / "trot.npz")
-    assert vel.velocity and not vel.meta["command"] and not est.velocity and est.meta["command"]
     args = ["train-experts", "--skills", "turn_right", "--steps", "128", "--robots-rl", "4", "--threads", "1",
             "--work-dir", str(tmp_path / "work"), "--residual-dir", str(tmp_path / "out")]  # fmt: skip
     assert main([*args, "--estimator", str(tmp_path / "est")]) == 0

@@ -12,11 +12,6 @@ trained with an estimator (``meta["estimator"]``, ``train-experts --estimator``)
 both its gait generator and its residual the estimate; the environment, and so the
 datasets, keep the raw readings.
 
-Fitted with ``velocity=True`` (``fit-estimator --velocity``) it also estimates the base's
-planar velocity in the body frame (there is no sensor of it), handed on as
-``obs[VELOCITY_KEY]``; the gait generator then uses it in place of its own leg-kinematics
-estimate (the filtered motion of the stance feet).
-
     .venv/bin/diffuseloco fit-estimator --skills turn_right
 """
 
@@ -30,16 +25,7 @@ import numpy as np
 
 from gym_legged.go1.skills import check_skill
 
-__all__ = [
-    "ESTIMATOR_DIR",
-    "IO",
-    "VELOCITY_KEY",
-    "WINDOW",
-    "GyroEstimator",
-    "estimator_path",
-    "fit_estimator",
-    "valid_window",
-]
+__all__ = ["ESTIMATOR_DIR", "IO", "WINDOW", "GyroEstimator", "estimator_path", "fit_estimator", "valid_window"]
 
 #: Where the shipped estimators live, one ``<skill>.npz`` each.
 ESTIMATOR_DIR = Path(__file__).with_name("estimators")
@@ -47,10 +33,6 @@ ESTIMATOR_DIR = Path(__file__).with_name("estimators")
 IO = 42
 #: The default window: the last 8 control steps (0.16 s).
 WINDOW = 8
-#: The observation key of the planar base velocity estimate (N, 2), body frame, m/s.
-VELOCITY_KEY = "velocity_estimate"
-#: Outputs per estimator kind: the angular velocity, or it and the planar base velocity.
-OUTPUTS = (3, 5)
 
 
 def valid_window(window) -> bool:
@@ -64,9 +46,7 @@ def estimator_path(skill: str, directory: Path = ESTIMATOR_DIR) -> Path:
 
 class GyroEstimator:
     """Per robot, the last ``window`` robot I/O readings; each call returns the observation
-    with its gyro (robot_io 0-2) replaced by ``features @ weights`` (columns 0-2), and, for
-    an estimator with five columns (:attr:`velocity`), the planar base velocity estimate
-    (columns 3-4) as ``obs[VELOCITY_KEY]``.
+    with its gyro (robot_io 0-2) replaced by ``features @ weights``.
 
     ``features`` are the readings newest first, then the command and a constant 1
     (width ``IO * window + 4``). A robot just reset (all after :meth:`reset`, those of
@@ -78,20 +58,15 @@ class GyroEstimator:
         if not valid_window(window):
             raise ValueError(f"an estimator window must be an integer from 1 to 50 control steps, got {window!r}")
         weights = np.asarray(weights, dtype=np.float64)
-        if weights.ndim != 2 or weights.shape[0] != IO * window + 4 or weights.shape[1] not in OUTPUTS:
+        if weights.shape != (IO * window + 4, 3):
             raise ValueError(
-                f"estimator weights have shape {weights.shape}, expected ({IO * window + 4}, 3) or "
-                f"({IO * window + 4}, 5) for window {window}; refit it with diffuseloco fit-estimator"
+                f"estimator weights have shape {weights.shape}, expected {(IO * window + 4, 3)} for window {window}; "
+                f"refit it with diffuseloco fit-estimator"
             )
         self.weights, self.window = weights, int(window)
         self.meta = dict(meta or {})
         self.digest: str | None = None
         self.reset(0)
-
-    @property
-    def velocity(self) -> bool:
-        """Whether it estimates the planar base velocity too."""
-        return self.weights.shape[1] == 5
 
     def reset(self, num_envs: int) -> None:
         self.buf = np.zeros((self.window, num_envs, IO))
@@ -108,14 +83,8 @@ class GyroEstimator:
     def _estimate(self, goal: np.ndarray, rows) -> np.ndarray:
         return self.features(goal, rows) @ self.weights
 
-    def write(self, obs: dict[str, np.ndarray], estimate: np.ndarray, rows) -> None:
-        """Put ``estimate`` (of robots ``rows``) into ``obs`` in place: robot_io 0-2 and ``obs[VELOCITY_KEY]``."""
-        obs["robot_io"][rows, :3] = estimate[:, :3]
-        if self.velocity:
-            obs[VELOCITY_KEY][rows] = estimate[:, 3:5]
-
     def __call__(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Keep this step's readings; return ``obs`` with the estimate in (a new dict and arrays)."""
+        """Keep this step's readings; return ``obs`` with robot_io 0-2 the estimate (a new dict and array)."""
         io = np.asarray(obs["robot_io"])
         if len(io) != self.buf.shape[1]:
             self.reset(len(io))
@@ -124,17 +93,15 @@ class GyroEstimator:
         if self.fresh.any():
             self.buf[:, self.fresh] = io[self.fresh]
             self.fresh[:] = False
-        out = {**obs, "robot_io": io.copy()}
-        if self.velocity:
-            out[VELOCITY_KEY] = np.zeros((len(io), 2), dtype=np.float32)
-        self.write(out, self._estimate(obs["goal"], slice(None)), slice(None))
-        return out
+        out = io.copy()
+        out[:, :3] = self._estimate(obs["goal"], slice(None))
+        return {**obs, "robot_io": out}
 
     def restart(self, obs: dict[str, np.ndarray], idx: np.ndarray) -> np.ndarray:
         """Reset robots ``idx`` to this step's readings without moving the others' on.
 
-        Returns the estimate (len(idx), 3 or 5) for them (:meth:`write` puts it in an
-        observation); for a vector env that resets finished robots after the others' call.
+        Returns the estimate (len(idx), 3) for them; for a vector env that resets
+        finished robots after the others' call.
         """
         io = np.asarray(obs["robot_io"])[idx]
         self.buf[:, idx] = io
@@ -167,20 +134,15 @@ class GyroEstimator:
 
 def fit_estimator(skill: str, batches: int = 4, num_envs: int = 64, steps: int = 500, window: int = WINDOW,
                   ridge: float = 1e-6, seed: int = 1000, randomization: str = "shifted",
-                  residual_dir: Path | None = None, velocity: bool = False, command: bool = True,
-                  progress: bool = True) -> GyroEstimator:  # fmt: skip
+                  residual_dir: Path | None = None, progress: bool = True) -> GyroEstimator:  # fmt: skip
     """Fit a :class:`GyroEstimator` to rollouts of ``skill``'s expert (its shipped residual by default).
 
     ``batches`` runs of ``num_envs`` robots for ``steps`` control steps each, the robots
     drawn from ``randomization`` (the shifted condition by default, so that the fit sees
     its sensor noise) with the skill's commands redrawn every 1-4 s; robots that fall are
     left out from that step on, and each robot's first 20 steps. The target is the
-    simulator's exact base angular velocity of the step, and with ``velocity`` its planar
-    base velocity too (body frame); ``ridge`` times the number of samples is added to the
-    normal equations' diagonal. ``command=False`` leaves the command out (its weights are
-    zero), so the estimate rests on the sensors alone: one that leans on the command
-    believes a robot that falls short of it closer to it than it is, and the closed loop
-    then leaves that error standing (docs/experts.md, the velocity estimate).
+    simulator's exact base angular velocity of the step; ``ridge`` times the number of
+    samples is added to the normal equations' diagonal.
     """
     import gymnasium as gym
     from tqdm import tqdm
@@ -201,8 +163,7 @@ def fit_estimator(skill: str, batches: int = 4, num_envs: int = 64, steps: int =
     policy = ResidualExpert(skill, load_residual(source))
     vx, vy, wz = SKILL_COMMAND_RANGES[skill]
     width = IO * window + 4
-    outputs = 5 if velocity else 3
-    gram, cross, samples = np.zeros((width, width)), np.zeros((width, outputs)), 0
+    gram, cross, samples = np.zeros((width, width)), np.zeros((width, 3)), 0
     fitter = GyroEstimator(np.zeros((width, 3)), window)  # only its window and features are used
     bar = tqdm(total=batches * steps, desc=f"estimator {skill}", unit="step", unit_scale=True, disable=not progress)
     for b in range(batches):
@@ -220,21 +181,13 @@ def fit_estimator(skill: str, batches: int = 4, num_envs: int = 64, steps: int =
             if t >= warmup and alive.any():
                 x = fitter.features(obs["goal"][alive], alive)
                 gram += x.T @ x
-                target = info["base_ang_vel"][alive]
-                if velocity:
-                    target = np.concatenate([target, info["base_lin_vel"][alive, :2]], axis=1)
-                cross += x.T @ target
+                cross += x.T @ info["base_ang_vel"][alive]
                 samples += len(x)
             bar.update()
         env.close()
     bar.close()
-    used = np.ones(width, dtype=bool)
-    if not command:
-        used[IO * window : IO * window + 3] = False  # the command's columns
-    weights = np.zeros((width, outputs))
-    weights[used] = np.linalg.solve(gram[np.ix_(used, used)] + ridge * samples * np.eye(used.sum()), cross[used])
+    weights = np.linalg.solve(gram + ridge * samples * np.eye(width), cross)
     meta = {"skill": skill, "residual_sha256": policy.residual.digest, "randomization": randomization,
             "batches": batches, "num_envs": num_envs, "steps": steps, "seed": seed, "ridge": ridge,
-            "samples": int(samples), "targets": "gyro+velocity" if velocity else "gyro",
-            "command": bool(command)}  # fmt: skip
+            "samples": int(samples)}  # fmt: skip
     return GyroEstimator(weights, window, meta)

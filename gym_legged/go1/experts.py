@@ -14,8 +14,7 @@ randomization:
   makes the env's soft loop (Kp 35, Kd 0.5) track like a stiffer one;
 * attitude feedback: stance legs lengthen or shorten to hold the body level;
 * a proprioceptive velocity estimate (stance feet's motion in the body frame, filtered)
-  closes the speed loop with an integrator on the stride; an observation carrying a
-  learned estimate (``obs[VELOCITY_KEY]``, :mod:`gym_legged.go1.estimator`) replaces it.
+  closes the speed loop with an integrator on the stride.
 
 See ``docs/experts.md`` for the reasoning, the measured tables and the parameters.
 """
@@ -31,7 +30,6 @@ import numpy as np
 
 from gym_legged.go1 import constants as c
 from gym_legged.go1 import kinematics as kin
-from gym_legged.go1.estimator import VELOCITY_KEY
 from gym_legged.go1.skills import SKILLS, check_skill
 from gym_legged.policy import LocomotionPolicy
 
@@ -172,10 +170,7 @@ class GaitExpert(LocomotionPolicy):
         stance = self.prev_mid_stance
         count = stance.sum(1, keepdims=True)
         v_meas = (ground_vel[..., :2] * stance[..., None]).sum(1) / np.maximum(count, 1)
-        if VELOCITY_KEY in obs:  # a learned estimate (gym_legged.go1.estimator) in its place
-            self.v_est = np.array(obs[VELOCITY_KEY], dtype=np.float64)
-        else:
-            self.v_est += 0.15 * (p.velocity_scale * v_meas - self.v_est)
+        self.v_est += 0.15 * (p.velocity_scale * v_meas - self.v_est)
         self.prev_feet = feet
 
         # Speed loop: integrate the error on the commanded planar velocity.

@@ -173,9 +173,9 @@ class ResidualTrainEnv(VecEnv):
             # Reset the finished robots on the spot; the expert's clock for the others must
             # not advance twice, so their state is put back after the second act().
             fresh, _ = self.env.reset(options={"reset_mask": done})
-            merged = {k: np.where(done[:, None], fresh[k], v) if k in fresh else v.copy() for k, v in self._obs.items()}
+            merged = {k: np.where(done[:, None], fresh[k], self._obs[k]) for k in obs}
             if self.estimator is not None:
-                self.estimator.write(merged, self.estimator.restart(fresh, idx), idx)
+                merged["robot_io"][idx, :3] = self.estimator.restart(fresh, idx)
             keep = {k: getattr(self.expert, k).copy() for k in _EXPERT_STATE}
             base = self._base.copy()
             self.expert.reset_envs(idx)
