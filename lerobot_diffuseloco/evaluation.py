@@ -86,7 +86,9 @@ TASKS: dict[str, Task] = {
 #: Condition -> the env's ``randomization`` preset.
 CONDITIONS: dict[str, str] = {"nominal": "none", "shifted": "shifted"}
 #: Policy specs, for error messages and ``--help``.
-POLICY_SPECS: tuple[str, ...] = ("default", "stand", *(f"expert:{s}" for s in SKILLS), "expert:mix")
+POLICY_SPECS: tuple[str, ...] = (
+    "default", "stand", *(f"expert:{s}" for s in SKILLS), "expert:mix", *(f"gait:{s}" for s in SKILLS)
+)  # fmt: skip
 _CHECKPOINT_SPEC = (
     "a DiffuseLoco checkpoint folder (the pretrained_model folder lerobot-train writes) or an exported .onnx "
     "file (diffuseloco export; run on ONNX Runtime)"
@@ -167,8 +169,9 @@ def _override_text(value: Any) -> str:
 def parse_policy_spec(spec: str) -> tuple[str, str]:
     """Split and validate a policy spec without building the policy.
 
-    Returns ``("stand", "")``, ``("expert", skill)``, ``("expert", "mix")``,
-    ``("checkpoint", folder)`` (``default``: the shipped checkpoint) or ``("onnx", file)``.
+    Returns ``("stand", "")``, ``("expert", skill)``, ``("expert", "mix")``, ``("gait", skill)``
+    (the expert's gait generator without its residual), ``("checkpoint", folder)``
+    (``default``: the shipped checkpoint) or ``("onnx", file)``.
     Raises ValueError, listing the valid specs, for anything else.
     """
     if not isinstance(spec, str):
@@ -183,6 +186,14 @@ def parse_policy_spec(spec: str) -> tuple[str, str]:
                 f"(specs: {', '.join(f'expert:{s}' for s in SKILLS)}, expert:mix)"
             )
         return "expert", skill
+    if spec.startswith("gait:"):
+        skill = spec.removeprefix("gait:")
+        if skill not in SKILLS:
+            raise ValueError(
+                f"unknown gait generator {skill!r} in policy spec {spec!r}; valid skills: {list(SKILLS)} "
+                f"(specs: {', '.join(f'gait:{s}' for s in SKILLS)})"
+            )
+        return "gait", skill
     if Path(spec).is_dir():
         from lerobot_diffuseloco.checkpoint_policy import is_checkpoint
 
@@ -307,10 +318,11 @@ def _import_make_expert() -> Callable[[str], LocomotionPolicy]:
 
 
 def make_policy(spec: str, env_id: str = DEFAULT_ENV) -> LocomotionPolicy:
-    """Build the policy a spec names: ``default``, ``stand``, ``expert:<skill>``, ``expert:mix``, a
-    checkpoint folder or an exported ``.onnx`` file.
+    """Build the policy a spec names: ``default``, ``stand``, ``expert:<skill>``, ``expert:mix``,
+    ``gait:<skill>``, a checkpoint folder or an exported ``.onnx`` file.
 
-    ``expert:*`` imports :mod:`gym_legged.go1.experts` only after the spec is validated.
+    ``expert:*`` and ``gait:*`` import :mod:`gym_legged.go1.experts` only after the spec is
+    validated.
     Raises ValueError naming the valid specs for an unknown one.
     """
     kind, arg = parse_policy_spec(spec)
@@ -330,6 +342,10 @@ def make_policy(spec: str, env_id: str = DEFAULT_ENV) -> LocomotionPolicy:
     make_expert = _import_make_expert()
     if arg == "mix":
         return MixturePolicy(make_expert)
+    if kind == "gait":
+        gait = make_expert(arg, residual=False)
+        gait.name = spec
+        return gait
     return make_expert(arg)
 
 
@@ -535,7 +551,7 @@ def evaluate(
     """Run the protocol and return the ``eval --json`` dict (DESIGN section 8).
 
     Args:
-        policy: a spec (``stand``, ``expert:<skill>``, ``expert:mix``) or a built
+        policy: a spec (``stand``, ``expert:<skill>``, ``expert:mix``, ``gait:<skill>``) or a built
             :class:`~gym_legged.policy.LocomotionPolicy` (then ``workers`` must be 1).
         env_id: a gym_legged env id.
         tasks: task names (default: all five, in :data:`TASKS` order).

@@ -222,6 +222,9 @@ def test_expert_specs_are_validated_before_importing_the_experts(monkeypatch):
         assert skill in str(e.value)
     assert parse_policy_spec("expert:mix") == ("expert", "mix")
     assert parse_policy_spec("expert:trot") == ("expert", "trot")
+    assert parse_policy_spec("gait:pace") == ("gait", "pace")
+    with pytest.raises(ValueError, match=r"unknown gait generator 'mix'.*gait:turn_right"):
+        make_policy("gait:mix", "Go1Locomotion-v0")
     assert parse_policy_spec("stand") == ("stand", "")
     from lerobot_diffuseloco.default_policy import DEFAULT_CHECKPOINT
 
@@ -330,3 +333,21 @@ def test_expert_specs_build_the_source_experts():
     assert set(mix.experts) == {"trot", "pace"}
     with pytest.raises(ValueError, match="source experts exist for"):
         make_policy("expert:trot", "Cassie-v0")
+
+
+def test_gait_specs_run_the_bare_gait_generator():
+    from gym_legged.go1.experts import GaitExpert
+    from gym_legged.go1.residual import ResidualExpert
+
+    gait = make_policy("gait:trot", "Go1Locomotion-v0")
+    assert type(gait) is GaitExpert and gait.name == "gait:trot"
+    assert isinstance(make_policy("expert:trot", "Go1Locomotion-v0"), ResidualExpert)
+    # Two workers rebuild it from the spec; the label and the gait say what ran.
+    r = evaluate("gait:pace", tasks=["forward_0.5"], trials=2, workers=2, **FAST)
+    assert r["policy"] == "gait:pace" and "gait:pace [nominal, 2 trials]" in format_table(r)
+    full = evaluate("expert:pace", tasks=["forward_0.5"], trials=2, **FAST)["tasks"]["forward_0.5"]
+    bare = r["tasks"]["forward_0.5"]
+    assert bare["stability"] == 100.0 and bare["gaits"]["pace"] > 0.8
+    assert bare["ev_mean"] != full["ev_mean"]  # the residual is off
+    with pytest.raises(ValueError, match="source experts exist for"):
+        make_policy("gait:trot", "Cassie-v0")
