@@ -305,7 +305,7 @@ class MixturePolicy(LocomotionPolicy):
         return actions
 
 
-def _import_make_expert() -> Callable[[str], LocomotionPolicy]:
+def _import_make_expert() -> Callable[..., LocomotionPolicy]:
     try:
         from gym_legged.go1.experts import make_expert
     except ModuleNotFoundError as e:
@@ -342,11 +342,7 @@ def make_policy(spec: str, env_id: str = DEFAULT_ENV) -> LocomotionPolicy:
     make_expert = _import_make_expert()
     if arg == "mix":
         return MixturePolicy(make_expert)
-    if kind == "gait":
-        gait = make_expert(arg, residual=False)
-        gait.name = spec
-        return gait
-    return make_expert(arg)
+    return make_expert(arg, residual=kind == "expert")
 
 
 # ------------------------------------------------------------------ trials

@@ -110,7 +110,7 @@ class GaitExpert(LocomotionPolicy):
 
     def __init__(self, skill: str, params: GaitParams | None = None) -> None:
         self.skill = check_skill(skill)
-        self.name = f"expert:{skill}"
+        self.name = f"gait:{skill}"  # the generator alone; a ResidualExpert over it is expert:<skill>
         self.params = params or GAITS[SKILL_GAIT[skill]]
         self.dt = c.CONTROL_DT
         # (4, 3) stance-centre foot positions relative to each abduction joint.
