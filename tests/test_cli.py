@@ -65,7 +65,10 @@ def test_console_script_is_installed():
 def test_ensemble_residuals_writes_one_file_of_its_members(tmp_path, capsys):
     from gym_legged.go1.residual import ResidualEnsemble, load_residual
 
-    shipped = Path(RESIDUAL_DIR) / "trot.npz"
+    shipped = load_residual(Path(RESIDUAL_DIR) / "trot.npz")
+    if isinstance(shipped, ResidualEnsemble):  # a member must be one residual: the ensemble's first
+        shipped = shipped.members[0]
+    shipped = shipped.save(tmp_path / "m0" / "trot.npz")
     other = tmp_path / "other.npz"
     second = ResidualMLP.load(shipped)
     second.weights[-1] = second.weights[-1] * 0.5
