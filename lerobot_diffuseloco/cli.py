@@ -304,9 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
                     f"{HISTORY}); more is meant to let it filter the sensor noise (for turn_right it did not, "
                     "docs/experts.md); a warm start from a shorter one starts the same")  # fmt: skip
     tr.add_argument("--estimator", default=None, metavar="DIR", help="residual: train generator and residual on "
-                    "the gyro estimate of DIR/<skill>.npz (written by fit-estimator, e.g. the shipped "
-                    "gym_legged/go1/estimators); the expert then runs with the shipped one, which must be "
-                    "it")  # fmt: skip
+                    "the gyro estimate of DIR/<skill>.npz (written by fit-estimator); the expert then runs "
+                    "with gym_legged/go1/estimators/<skill>.npz, which must be it")  # fmt: skip
     tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "
@@ -322,8 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="fit the experts' gyro estimator (ridge regression on shifted rollouts of the expert; docs/experts.md)",
     )
     fe.add_argument("--skills", nargs="+", required=True, metavar="SKILL", help=f"of: {' '.join(SKILLS)}")
-    fe.add_argument("--out", default=str(ESTIMATOR_DIR), help="folder of the <skill>.npz files (default: the shipped "
-                    "one)")  # fmt: skip
+    fe.add_argument("--out", default=str(ESTIMATOR_DIR), help="folder of the <skill>.npz files (default: "
+                    "gym_legged/go1/estimators, where an expert looks for its skill's)")  # fmt: skip
     fe.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="the residuals of the experts rolled out "
                     "(default: the shipped ones)")  # fmt: skip
     fe.add_argument("--batches", type=int, default=4, help="rollouts of --robots robots each (default 4)")

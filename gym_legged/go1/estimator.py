@@ -27,7 +27,8 @@ from gym_legged.go1.skills import check_skill
 
 __all__ = ["ESTIMATOR_DIR", "IO", "WINDOW", "GyroEstimator", "estimator_path", "fit_estimator", "valid_window"]
 
-#: Where the shipped estimators live, one ``<skill>.npz`` each.
+#: Where an expert looks for its skill's estimator, one ``<skill>.npz`` each (none ships now:
+#: the shipped residuals run on the raw gyro; ``fit-estimator`` writes here by default).
 ESTIMATOR_DIR = Path(__file__).with_name("estimators")
 #: The robot I/O entries an estimator reads per step (all of robot_io).
 IO = 42

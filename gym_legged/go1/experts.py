@@ -81,17 +81,21 @@ class GaitParams:
     lead: float = 0.0
 
 
-#: The two gaits. Offsets in leg order FR, FL, RR, RL: trot pairs FR with RL and FL with
+#: The gait clocks. Offsets in leg order FR, FL, RR, RL: trot pairs FR with RL and FL with
 #: RR (MuJoCo Playground's trot phases [0, pi, pi, 0]); pace pairs FR with RR and FL with
-#: RL ([0, pi, 0, pi]).
+#: RL ([0, pi, 0, pi]); the turning skills' gait is a faster trot.
 GAITS: dict[str, GaitParams] = {
     "trot": GaitParams(period=0.4, duty=0.55, offsets=(0.0, 0.5, 0.5, 0.0)),
     # Pacing rolls the body towards the swinging side: a shorter cycle and stronger
     # attitude feedback hold it up.
     "pace": GaitParams(period=0.3, duty=0.55, offsets=(0.0, 0.5, 0.0, 0.5), attitude=0.4),
+    # Turning in place trots at 4 Hz: the body yaws back and forth within each stride, and
+    # less so the shorter the stride (the generator alone at 0.3 rad/s: 300 % per-step
+    # error with a 0.4 s cycle, 57 % with 0.25 s; docs/experts.md).
+    "turn": GaitParams(period=0.25, duty=0.55, offsets=(0.0, 0.5, 0.5, 0.0)),
 }
-#: The gait each skill walks with: the turning skills trot in place.
-SKILL_GAIT = {"trot": "trot", "pace": "pace", "turn_left": "trot", "turn_right": "trot"}
+#: The gait each skill walks with: the turning skills trot in place, with a shorter cycle.
+SKILL_GAIT = {"trot": "trot", "pace": "pace", "turn_left": "turn", "turn_right": "turn"}
 
 _DEFAULT = np.array(c.DEFAULT_POSE).reshape(4, 3)
 #: Weight of the robot (N): URDF masses, all links, times g.
