@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gym_legged.go1.experts import RESIDUAL_DIR
 from gym_legged.go1.residual import ResidualMLP
 from lerobot_diffuseloco.cli import main
 
@@ -62,13 +61,10 @@ def test_console_script_is_installed():
     assert proc.returncode == 0 and "demo" in proc.stdout
 
 
-def test_ensemble_residuals_writes_one_file_of_its_members(tmp_path, capsys):
+def test_ensemble_residuals_writes_one_file_of_its_members(tmp_path, capsys, shipped_single):
     from gym_legged.go1.residual import ResidualEnsemble, load_residual
 
-    shipped = load_residual(Path(RESIDUAL_DIR) / "trot.npz")
-    if isinstance(shipped, ResidualEnsemble):  # a member must be one residual: the ensemble's first
-        shipped = shipped.members[0]
-    shipped = shipped.save(tmp_path / "m0" / "trot.npz")
+    shipped = shipped_single("trot")  # a member must be one residual
     other = tmp_path / "other.npz"
     second = ResidualMLP.load(shipped)
     second.weights[-1] = second.weights[-1] * 0.5

@@ -315,13 +315,10 @@ def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
         train("gallop", work, out_dir=out)
 
 
-def test_warm_start_copies_the_actor_holds_it_through_the_critic_warmup_and_records_it(tmp_path):
+def test_warm_start_copies_the_actor_holds_it_through_the_critic_warmup_and_records_it(tmp_path, shipped_single):
     from gym_legged.go1.residual_train import train
 
-    shipped = load_residual(RESIDUAL_DIR / "turn_left.npz")
-    if isinstance(shipped, ResidualEnsemble):  # a warm start takes one residual: the ensemble's first member
-        shipped = shipped.members[0]
-    shipped = shipped.save(tmp_path / "m0" / "turn_left.npz")
+    shipped = shipped_single("turn_left")  # a warm start takes one residual
     src = ResidualMLP.load(shipped)
     work, out = tmp_path / "work", tmp_path / "out"
     train("turn_left", work, out_dir=out, steps=128, num_envs=4, threads=1, init_from=shipped, critic_warmup=10**9)
