@@ -149,12 +149,54 @@ def _ensemble_residuals(args: argparse.Namespace) -> int:
     return 0
 
 
+#: train-experts options that a recipe sets for each run (so --reproduce refuses them).
+_RECIPE_FLAGS = {"steps": "--steps", "seed": "--seed", "robots_rl": "--robots-rl", "randomization": "--randomization",
+                 "push_interval": "--push-interval", "residual_scale": "--residual-scale", "gamma": "--gamma",
+                 "tracking_weight": "--tracking-weight", "contact_weight": "--contact-weight",
+                 "history": "--history", "estimator": "--estimator", "init_from": "--init-from"}  # fmt: skip
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from gym_legged.go1.experts import RESIDUAL_DIR
+    from gym_legged.go1.recipes import load_recipes, recipe_steps, reproduce
+    from gym_legged.go1.residual import residual_path
+
+    defaults = build_parser().parse_args(["train-experts"])
+    given = [flag for key, flag in _RECIPE_FLAGS.items() if getattr(args, key) != getattr(defaults, key)]
+    if args.method != "residual":
+        given.append("--method")
+    if given:
+        raise ValueError(f"--reproduce takes every run's options from its recipe; drop {' '.join(given)} (only "
+                         f"--skills, --work-dir, --residual-dir, --threads and --device apply)")  # fmt: skip
+    recipes = load_recipes(Path(args.reproduce))
+    missing = [s for s in args.skills if s not in recipes]
+    if missing:
+        raise ValueError(f"{args.reproduce} has no recipe for {missing} (it has {sorted(recipes)})")
+    for skill in args.skills:
+        r = recipes[skill]
+        print(f"{skill}: {len(r['runs'])} run(s), {recipe_steps(r):,} env steps -> "
+              f"{residual_path(skill, Path(args.residual_dir))}")  # fmt: skip
+    for skill in args.skills:
+        report = reproduce(skill, Path(args.work_dir), Path(args.residual_dir), recipes=recipes,
+                           compare_with=residual_path(skill, RESIDUAL_DIR), threads=args.threads,
+                           device=args.device)  # fmt: skip
+        same = report["identical"]
+        verdict = ("no shipped file to compare with" if same is None else
+                   "bit for bit the shipped residual" if all(same.values()) else
+                   f"differs from the shipped residual (runs {', '.join(n for n, v in same.items() if not v)}; "
+                   "expected on another machine, or after a run was resumed from a checkpoint)")  # fmt: skip
+        print(f"{skill}: {report['steps']:,} env steps, {report['seconds']:.0f} s -> {report['out']}: {verdict}")
+    return 0
+
+
 def _train_experts(args: argparse.Namespace) -> int:
     from gym_legged.go1 import tune
     from gym_legged.go1.skills import check_skill
 
     for skill in args.skills:
         check_skill(skill)
+    if args.reproduce is not None:
+        return _reproduce(args)
     if args.method == "residual":
         from gym_legged.go1 import residual_train
 
@@ -312,6 +354,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default: the shipped folder)")  # fmt: skip
     tr.add_argument("--init-from", default=None, metavar="DIR", help="residual: warm-start new runs from the "
                     "residuals in DIR (e.g. the shipped folder); --steps then counts the new steps only")  # fmt: skip
+    from gym_legged.go1.recipes import SHIPPED_RECIPES
+
+    tr.add_argument("--reproduce", nargs="?", const=str(SHIPPED_RECIPES), default=None, metavar="RECIPES",
+                    help="residual: make the shipped residuals again from the chains of runs that made them "
+                    "(gym_legged/go1/expert_recipes.json, or the RECIPES file given): every run in "
+                    "WORK_DIR/<skill>/<name>/, resumable, then compared with the shipped file")  # fmt: skip
     tr.set_defaults(func=_train_experts)
 
     from gym_legged.go1.estimator import ESTIMATOR_DIR, WINDOW

@@ -212,6 +212,9 @@ class ResidualTrainEnv(VecEnv):
         return [indices] if isinstance(indices, int) else indices
 
 
+#: PPO's rollout length per robot: a run's steps are whole rollouts of N_STEPS x its robots.
+N_STEPS = 32
+
 #: The entries of a run's recipe (``recipe.json`` in its work folder) that a resumed run
 #: keeps, with the value a checkpoint written before the entry existed was trained at.
 RECIPE_DEFAULTS = {"residual_scale": RESIDUAL_SCALE, "gamma": GAMMA, "tracking_weight": TRACKING_WEIGHT,
@@ -284,7 +287,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           init_from: Path | None = None, critic_warmup: int = 131_072,
           residual_scale: float = RESIDUAL_SCALE, gamma: float = GAMMA,
           tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
-          history: int = HISTORY, estimator: Path | None = None) -> dict:  # fmt: skip
+          history: int = HISTORY, estimator: Path | None = None, label: str | None = None) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -310,6 +313,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     records its sha256 (the expert runs it with the skill's shipped estimator, which must
     be that one). A resumed run keeps its checkpoint's estimator and checks the file's
     sha256.
+
+    ``label`` names the run on the progress bar (default: the skill).
     """
     import torch
     from stable_baselines3 import PPO
@@ -379,7 +384,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         env.seed_base = seed + done_steps  # a resumed run draws new robots, not the first run's again
     else:
         venv = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=gamma)
-        model = PPO("MlpPolicy", venv, n_steps=32, batch_size=min(1024, 32 * num_envs), n_epochs=5,
+        model = PPO("MlpPolicy", venv, n_steps=N_STEPS, batch_size=min(1024, N_STEPS * num_envs), n_epochs=5,
                     learning_rate=3e-4, gamma=gamma, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
                     max_grad_norm=1.0, seed=seed, device=device,
                     policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
@@ -404,7 +409,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     class Progress(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
-            self.bar = tqdm(total=steps, initial=done_steps, desc=f"residual {skill}", unit="step", unit_scale=True)
+            self.bar = tqdm(total=steps, initial=done_steps, desc=f"residual {label or skill}", unit="step",
+                            unit_scale=True)  # fmt: skip
             self.last_ckpt = done_steps
 
         def _on_step(self) -> bool:

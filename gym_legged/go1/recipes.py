@@ -1,0 +1,220 @@
+"""How each shipped residual was made, as data, and :func:`reproduce` to make it again.
+
+The shipped residuals (``gym_legged/go1/residuals/<skill>.npz``) are the end of chains of
+PPO runs: a run from scratch, warm starts from it (``train-experts --init-from``) with other
+recipes, and for some skills an ensemble of several such runs. ``expert_recipes.json``
+(next to this module) writes each chain down, per skill:
+
+``{"<skill>": {"runs": [RUN, ...], "ship": [NAME, ...]}}``, a RUN being
+``{"name": str, "stages": [steps, ...], "init_from": NAME, <option>: value, "note": str}``:
+
+* ``stages``: the ``--steps`` of each call of :func:`~gym_legged.go1.residual_train.train`
+  on the run's folder, in order (a run that was made as 3 M steps and then extended to 5 M
+  is ``[3000000, 5000000]``: a resumed run draws other robots than one run straight, so
+  the stages are part of the recipe); for a warm start they count its own steps only;
+* ``init_from``: an earlier run of the same skill the run starts from (none: from scratch);
+* options, each with :func:`train`'s default when absent: ``seed``, ``num_envs``,
+  ``randomization``, ``push_interval``, ``residual_scale``, ``gamma``, ``tracking_weight``,
+  ``contact_weight``, ``history``;
+* ``ship``: the runs whose residuals make the shipped file, one (the file is that
+  residual) or several (a :class:`~gym_legged.go1.residual.ResidualEnsemble` of them, in
+  this order).
+
+``diffuseloco train-experts --reproduce`` runs them (:func:`reproduce`): every run in its
+own folder, ``WORK/<skill>/<name>/``, resumable like any training run (a finished run only
+re-exports its residual), then joins the shipped runs into ``RESIDUAL_DIR/<skill>.npz`` and
+compares each with the shipped member it stands for. PPO here is deterministic on one
+machine (the same recipe gives the same bits); on another machine floating point may differ,
+and a run killed and resumed from a checkpoint draws other robots than one run through.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gym_legged.go1.residual import (
+    CONTACT_WEIGHT,
+    GAMMA,
+    HISTORY,
+    RESIDUAL_SCALE,
+    TRACKING_WEIGHT,
+    ResidualEnsemble,
+    ResidualMLP,
+    load_residual,
+    residual_path,
+)
+from gym_legged.go1.skills import SKILLS, check_skill
+
+__all__ = ["OPTIONS", "SHIPPED_RECIPES", "load_recipes", "recipe_steps", "reproduce", "run_steps"]
+
+#: The shipped chains of runs, one entry per skill.
+SHIPPED_RECIPES = Path(__file__).with_name("expert_recipes.json")
+
+#: A run's options and their values when absent (those of :func:`residual_train.train`).
+OPTIONS: dict[str, Any] = {
+    "seed": 0,
+    "num_envs": 128,
+    "randomization": "shifted",
+    "push_interval": 2.0,
+    "residual_scale": RESIDUAL_SCALE,
+    "gamma": GAMMA,
+    "tracking_weight": TRACKING_WEIGHT,
+    "contact_weight": CONTACT_WEIGHT,
+    "history": HISTORY,
+}
+_KEYS = {"name", "stages", "init_from", "note", *OPTIONS}
+_NAME = re.compile(r"^[a-z0-9][a-z0-9_.-]*$")
+
+
+def _fail(source: str, where: str, problem: str) -> None:
+    raise ValueError(f"{source}: {where}: {problem}")
+
+
+def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
+    """The recipes in ``path``, checked; each run gets every option (defaults filled in).
+
+    Raises ``ValueError`` naming the skill, the run and the problem: an unknown skill or
+    key, a bad name or stage list, an ``init_from`` that is not an earlier run, a ``ship``
+    list naming no run or an unknown one.
+    """
+    source = str(path)
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{source}: not a readable recipe file ({e})") from e
+    if not isinstance(data, dict):
+        _fail(source, "top level", "must be an object {skill: {runs, ship}}")
+    out: dict[str, dict] = {}
+    for skill, entry in data.items():
+        if skill.startswith("_"):  # comments
+            continue
+        if skill not in SKILLS:
+            _fail(source, repr(skill), f"unknown skill; valid: {list(SKILLS)}")
+        if not isinstance(entry, dict) or set(entry) - {"runs", "ship", "note"} or "runs" not in entry:
+            _fail(source, skill, 'must be {"runs": [...], "ship": [...]} (and an optional "note")')
+        runs: dict[str, dict] = {}
+        for i, run in enumerate(entry["runs"]):
+            where = f"{skill} run {i}"
+            if not isinstance(run, dict):
+                _fail(source, where, "must be an object")
+            unknown = sorted(set(run) - _KEYS)
+            if unknown:
+                _fail(source, where, f"unknown key(s) {unknown}; valid: {sorted(_KEYS)}")
+            name = run.get("name")
+            if not isinstance(name, str) or not _NAME.match(name):
+                _fail(source, where, f"name must be lower-case letters, digits, '_', '.' or '-', got {name!r}")
+            where = f"{skill} run {name!r}"
+            if name in runs:
+                _fail(source, where, "a second run of that name")
+            stages = run.get("stages")
+            if (not isinstance(stages, list) or not stages
+                    or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in stages)
+                    or any(b <= a for a, b in zip(stages, stages[1:]))):  # fmt: skip
+                _fail(source, where, f"stages must be a list of increasing positive step counts, got {stages!r}")
+            parent = run.get("init_from")
+            if parent is not None and parent not in runs:
+                _fail(source, where, f"init_from {parent!r} is not an earlier run of {skill} (earlier: {list(runs)})")
+            runs[name] = {**OPTIONS, **run, "init_from": parent}
+        ship = entry.get("ship")
+        if not isinstance(ship, list) or not ship or not all(s in runs for s in ship) or len(set(ship)) < len(ship):
+            _fail(source, f"{skill} ship", f"must list one or more distinct runs of {list(runs)}, got {ship!r}")
+        out[skill] = {"runs": runs, "ship": list(ship), "note": entry.get("note", "")}
+    return out
+
+
+def run_steps(run: dict) -> int:
+    """Env steps a run takes (PPO collects whole rollouts of 32 steps x its robots)."""
+    from gym_legged.go1.residual_train import N_STEPS
+
+    rollout = N_STEPS * run["num_envs"]
+    return math.ceil(run["stages"][-1] / rollout) * rollout
+
+
+def recipe_steps(recipe: dict) -> int:
+    """Env steps of all of a skill's runs together: what reproducing it costs."""
+    return sum(run_steps(r) for r in recipe["runs"].values())
+
+
+def _members(residual: ResidualMLP | ResidualEnsemble) -> list[ResidualMLP]:
+    return list(residual.members) if isinstance(residual, ResidualEnsemble) else [residual]
+
+
+def _same_bits(a: ResidualMLP, b: ResidualMLP) -> bool:
+    ours = [*a.weights, *a.biases, a.obs_mean, a.obs_var]
+    theirs = [*b.weights, *b.biases, b.obs_mean, b.obs_var]
+    return len(ours) == len(theirs) and all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(ours, theirs))
+
+
+def _check_folder(saved: Path, run: dict, where: str) -> None:
+    """A run's folder that holds a checkpoint of other options would resume that run: refused."""
+    if not saved.is_file():
+        return
+    recipe = json.loads(saved.read_text())
+    keys = ("residual_scale", "gamma", "tracking_weight", "contact_weight", "history")
+    differ = [f"{k} {recipe[k]} (recipe: {run[k]})" for k in keys if k in recipe and recipe[k] != run[k]]
+    if differ:
+        raise ValueError(f"{where}: {saved.parent} holds a run with {', '.join(differ)}; give another --work-dir")
+
+
+def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = None,
+              compare_with: Path | None = None, threads: int | None = None, device: str = "cpu",
+              **train_kwargs: Any) -> dict:  # fmt: skip
+    """Make ``skill``'s residual from its recipe (see the module docstring); returns a report.
+
+    Every run trains in ``work_dir/<skill>/<name>/`` (its residual in that folder, the
+    layout ``--init-from`` reads); the shipped runs are then written to
+    ``out_dir/<skill>.npz``, one residual or their ensemble. ``compare_with`` (a residual
+    file, read before anything is written, so it may be the one replaced) is compared
+    member by member: the report's ``identical`` says, per shipped run, whether its
+    weights and normalizer are bit for bit those of the member it stands for.
+    ``train_kwargs`` go to every :func:`~gym_legged.go1.residual_train.train` call (tests
+    use ``checkpoint_every``).
+    """
+    from gym_legged.go1.residual_train import train
+
+    check_skill(skill)
+    recipes = load_recipes() if recipes is None else recipes
+    if skill not in recipes:
+        raise ValueError(f"no recipe for {skill} (recipes for: {sorted(recipes)})")
+    recipe = recipes[skill]
+    before = (
+        _members(load_residual(compare_with)) if compare_with is not None and Path(compare_with).is_file() else None
+    )
+    start = time.perf_counter()
+    files: dict[str, Path] = {}
+    for name, run in recipe["runs"].items():  # refuse a folder holding another recipe's run before any training
+        _check_folder(Path(work_dir) / skill / name / skill / "recipe.json", run, f"{skill} run {name!r}")
+    for name, run in recipe["runs"].items():
+        folder = Path(work_dir) / skill / name
+        parent = files[run["init_from"]] if run["init_from"] is not None else None
+        for stage in run["stages"]:
+            train(skill, folder, out_dir=folder, steps=stage, num_envs=run["num_envs"], seed=run["seed"],
+                  randomization=run["randomization"], threads=threads, device=device,
+                  push_interval=run["push_interval"], init_from=parent, residual_scale=run["residual_scale"],
+                  gamma=run["gamma"], tracking_weight=run["tracking_weight"], contact_weight=run["contact_weight"],
+                  history=run["history"], label=f"{skill}/{name}", **train_kwargs)  # fmt: skip
+        files[name] = residual_path(skill, folder)
+    out = residual_path(skill, out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    shipped = [files[n] for n in recipe["ship"]]
+    if len(shipped) == 1:
+        tmp = out.with_name(out.stem + ".tmp.npz")
+        shutil.copyfile(shipped[0], tmp)
+        tmp.replace(out)
+    else:
+        ResidualEnsemble([ResidualMLP.load(f) for f in shipped], sources=[str(f) for f in shipped]).save(out)
+    made = _members(load_residual(out))
+    identical = None
+    if before is not None:
+        same_count = len(before) == len(made)
+        identical = {n: same_count and _same_bits(made[i], before[i]) for i, n in enumerate(recipe["ship"])}
+    return {"skill": skill, "out": str(out), "runs": len(recipe["runs"]), "steps": recipe_steps(recipe),
+            "seconds": time.perf_counter() - start, "identical": identical}  # fmt: skip

@@ -1,0 +1,129 @@
+import json
+
+import numpy as np
+import pytest
+
+from gym_legged.go1.experts import RESIDUAL_DIR
+from gym_legged.go1.recipes import OPTIONS, load_recipes, recipe_steps, reproduce, run_steps
+from gym_legged.go1.residual import ResidualEnsemble, ResidualMLP, load_residual
+from gym_legged.go1.skills import SKILLS
+
+
+@pytest.mark.parametrize("skill", SKILLS)
+def test_each_shipped_recipe_is_the_chain_its_shipped_residual_records(skill):
+    recipe = load_recipes()[skill]
+    shipped = load_residual(RESIDUAL_DIR / f"{skill}.npz")
+    members = shipped.members if isinstance(shipped, ResidualEnsemble) else [shipped]
+    assert len(members) == len(recipe["ship"])
+    total = {}  # env steps from scratch to the end of each run
+    for name, run in recipe["runs"].items():
+        total[name] = run_steps(run) + (total[run["init_from"]] if run["init_from"] else 0)
+    assert recipe_steps(recipe) == sum(run_steps(r) for r in recipe["runs"].values())
+    for name, member in zip(recipe["ship"], members):
+        run, meta = recipe["runs"][name], member.meta
+        assert meta["steps"] == total[name], name
+        for key, default in OPTIONS.items():
+            # the files' meta holds every option but those added after they were made
+            expected = meta.get(key, default)
+            assert run[key] == expected, (name, key, run[key], expected)
+        parent = run["init_from"]
+        if parent is None:
+            assert "init_from" not in meta
+        else:
+            assert meta["init_from"]["steps"] == total[parent], name
+
+
+def _tiny(tmp_path, runs, ship, name="recipes.json"):
+    path = tmp_path / name
+    path.write_text(json.dumps({"turn_left": {"runs": runs, "ship": ship}}))
+    return path
+
+
+def test_reproduce_runs_the_chain_resumably_and_the_same_bits_twice(tmp_path):
+    runs = [
+        {"name": "a", "stages": [128, 256], "num_envs": 4, "gamma": 0.99},
+        {"name": "b", "init_from": "a", "stages": [128], "num_envs": 4, "seed": 1, "contact_weight": 1.0},
+    ]
+    recipes = load_recipes(_tiny(tmp_path, runs, ["a", "b"]))
+    first = reproduce("turn_left", tmp_path / "w1", tmp_path / "o1", recipes=recipes, threads=1, checkpoint_every=128)
+    assert first["steps"] == 256 + 128 and first["identical"] is None
+    ens = load_residual(tmp_path / "o1" / "turn_left.npz")
+    assert isinstance(ens, ResidualEnsemble) and len(ens.members) == 2
+    a, b = ens.members
+    assert a.meta["steps"] == 256 and a.meta["gamma"] == 0.99 and "init_from" not in a.meta
+    a_file = tmp_path / "w1" / "turn_left" / "a" / "turn_left.npz"
+    assert b.meta["init_from"]["sha256"] == ResidualMLP.load(a_file).digest
+    assert b.meta["steps"] == 256 + 128 and b.meta["seed"] == 1 and b.meta["contact_weight"] == 1.0
+    # Run again in the same folder: every run is finished, nothing trains, the same file.
+    again = reproduce("turn_left", tmp_path / "w1", tmp_path / "o1b", recipes=recipes, threads=1,
+                      compare_with=tmp_path / "o1" / "turn_left.npz")  # fmt: skip
+    assert again["identical"] == {"a": True, "b": True}
+    # Made again from nothing elsewhere: the same bits (the files differ only in the paths they record).
+    second = reproduce("turn_left", tmp_path / "w2", tmp_path / "o2", recipes=recipes, threads=1,
+                       checkpoint_every=128, compare_with=tmp_path / "o1" / "turn_left.npz")  # fmt: skip
+    assert second["identical"] == {"a": True, "b": True}
+    # A different recipe is not the same residual, and the comparison says so.
+    other = load_recipes(_tiny(tmp_path, [{**runs[0], "stages": [128]}], ["a"], "other.json"))
+    third = reproduce("turn_left", tmp_path / "w3", tmp_path / "o3", recipes=other, threads=1,
+                      compare_with=tmp_path / "o1" / "turn_left.npz")  # fmt: skip
+    assert third["identical"] == {"a": False}
+    # A folder that holds a run of other options is refused before anything trains.
+    changed = load_recipes(_tiny(tmp_path, [{**runs[0], "gamma": 0.98}], ["a"], "changed.json"))
+    with pytest.raises(ValueError, match=r"turn_left run 'a': .* holds a run with gamma 0.99 \(recipe: 0.98\)"):
+        reproduce("turn_left", tmp_path / "w1", tmp_path / "o4", recipes=changed, threads=1)
+    assert not (tmp_path / "o4").exists()
+    single = ResidualMLP.load(tmp_path / "o3" / "turn_left.npz")  # one shipped run: the file is that residual
+    np.testing.assert_array_equal(single.weights[0], ResidualMLP.load(tmp_path / "w3" / "turn_left" / "a" /
+                                                                      "turn_left.npz").weights[0])  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("entry", "message"),
+    [
+        ({"runs": [{"name": "a", "stages": [100], "lr": 1}], "ship": ["a"]}, r"unknown key\(s\) \['lr'\]"),
+        ({"runs": [{"name": "A", "stages": [100]}], "ship": ["A"]}, "name must be lower-case"),
+        ({"runs": [{"name": "a", "stages": [200, 100]}], "ship": ["a"]}, "stages must be a list of increasing"),
+        ({"runs": [{"name": "a", "stages": []}], "ship": ["a"]}, "stages must be a list of increasing"),
+        (
+            {"runs": [{"name": "a", "stages": [100], "init_from": "b"}, {"name": "b", "stages": [100]}], "ship": ["a"]},
+            r"init_from 'b' is not an earlier run of turn_left \(earlier: \[\]\)",
+        ),
+        (
+            {"runs": [{"name": "a", "stages": [100]}, {"name": "a", "stages": [100]}], "ship": ["a"]},
+            "a second run of that name",
+        ),
+        ({"runs": [{"name": "a", "stages": [100]}], "ship": ["c"]}, r"must list one or more distinct runs of \['a'\]"),
+        ({"runs": [{"name": "a", "stages": [100]}]}, "must list one or more distinct runs"),
+    ],
+)
+def test_bad_recipes_are_refused_with_the_skill_the_run_and_the_problem(tmp_path, entry, message):
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"turn_left": entry}))
+    with pytest.raises(ValueError, match=message):
+        load_recipes(path)
+
+
+def test_unknown_skill_unreadable_file_and_missing_recipe_are_refused(tmp_path):
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"gallop": {"runs": [], "ship": []}}))
+    with pytest.raises(ValueError, match=r"'gallop': unknown skill; valid: \['trot', 'pace'"):
+        load_recipes(path)
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="not a readable recipe file"):
+        load_recipes(path)
+    recipes = load_recipes(_tiny(tmp_path, [{"name": "a", "stages": [128]}], ["a"]))
+    with pytest.raises(ValueError, match=r"no recipe for trot \(recipes for: \['turn_left'\]\)"):
+        reproduce("trot", tmp_path / "w", tmp_path / "o", recipes=recipes)
+    assert not (tmp_path / "w").exists()
+
+
+def test_cli_reproduce_refuses_the_options_a_recipe_sets(tmp_path, capsys):
+    from lerobot_diffuseloco.cli import main
+
+    assert main(["train-experts", "--reproduce", "--steps", "5", "--gamma", "0.9"]) == 2
+    err = capsys.readouterr().err
+    assert "--reproduce takes every run's options from its recipe; drop --steps --gamma" in err
+    path = _tiny(tmp_path, [{"name": "a", "stages": [128]}], ["a"])
+    assert main(["train-experts", "--reproduce", str(path), "--skills", "pace", "--work-dir", str(tmp_path / "w")]) == 2
+    assert "has no recipe for ['pace'] (it has ['turn_left'])" in capsys.readouterr().err
+    assert not (tmp_path / "w").exists()
