@@ -127,3 +127,17 @@ def test_cli_reproduce_refuses_the_options_a_recipe_sets(tmp_path, capsys):
     assert main(["train-experts", "--reproduce", str(path), "--skills", "pace", "--work-dir", str(tmp_path / "w")]) == 2
     assert "has no recipe for ['pace'] (it has ['turn_left'])" in capsys.readouterr().err
     assert not (tmp_path / "w").exists()
+
+
+def test_cli_reproduce_trains_a_recipe_and_says_how_it_compares_with_the_shipped_file(tmp_path, capsys):
+    from lerobot_diffuseloco.cli import main
+
+    path = _tiny(tmp_path, [{"name": "a", "stages": [128], "num_envs": 4}], ["a"])
+    out = tmp_path / "residuals"
+    args = ["train-experts", "--reproduce", str(path), "--skills", "turn_left", "--threads", "1",
+            "--work-dir", str(tmp_path / "w"), "--residual-dir", str(out)]  # fmt: skip
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert f"turn_left: 1 run(s), 128 env steps -> {out / 'turn_left.npz'}" in printed
+    assert "differs from the shipped residual (runs a;" in printed  # 128 steps are not the shipped turn_left
+    assert ResidualMLP.load(out / "turn_left.npz").meta["steps"] == 128
