@@ -183,8 +183,9 @@ def _reproduce(args: argparse.Namespace) -> int:
         same = report["identical"]
         verdict = ("no shipped file to compare with" if same is None else
                    "bit for bit the shipped residual" if all(same.values()) else
-                   f"differs from the shipped residual (runs {', '.join(n for n, v in same.items() if not v)}; "
-                   "expected on another machine, or after a run was resumed from a checkpoint)")  # fmt: skip
+                   f"differs from the shipped residual (runs {', '.join(n for n, v in same.items() if not v)}: "
+                   "a run resumed from a checkpoint, or older code or another machine computing other numbers; "
+                   "measure both with diffuseloco eval)")  # fmt: skip
         print(f"{skill}: {report['steps']:,} env steps, {report['seconds']:.0f} s -> {report['out']}: {verdict}")
     return 0
 

@@ -139,5 +139,5 @@ def test_cli_reproduce_trains_a_recipe_and_says_how_it_compares_with_the_shipped
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert f"turn_left: 1 run(s), 128 env steps -> {out / 'turn_left.npz'}" in printed
-    assert "differs from the shipped residual (runs a;" in printed  # 128 steps are not the shipped turn_left
+    assert "differs from the shipped residual (runs a:" in printed  # 128 steps are not the shipped turn_left
     assert ResidualMLP.load(out / "turn_left.npz").meta["steps"] == 128
