@@ -94,6 +94,8 @@ def test_reproduce_runs_the_chain_resumably_and_the_same_bits_twice(tmp_path):
         ),
         ({"runs": [{"name": "a", "stages": [100]}], "ship": ["c"]}, r"must list one or more distinct runs of \['a'\]"),
         ({"runs": [{"name": "a", "stages": [100]}]}, "must list one or more distinct runs"),
+        ({"runs": {"a": {"stages": [100]}}, "ship": ["a"]}, "turn_left runs: must be a non-empty list of runs"),
+        ({"runs": [], "ship": []}, "turn_left runs: must be a non-empty list of runs"),
     ],
 )
 def test_bad_recipes_are_refused_with_the_skill_the_run_and_the_problem(tmp_path, entry, message):

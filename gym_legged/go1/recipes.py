@@ -100,6 +100,8 @@ def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
             _fail(source, repr(skill), f"unknown skill; valid: {list(SKILLS)}")
         if not isinstance(entry, dict) or set(entry) - {"runs", "ship", "note"} or "runs" not in entry:
             _fail(source, skill, 'must be {"runs": [...], "ship": [...]} (and an optional "note")')
+        if not isinstance(entry["runs"], list) or not entry["runs"]:
+            _fail(source, f"{skill} runs", f"must be a non-empty list of runs, got {entry['runs']!r}")
         runs: dict[str, dict] = {}
         for i, run in enumerate(entry["runs"]):
             where = f"{skill} run {i}"
