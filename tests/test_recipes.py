@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from gym_legged.go1.experts import RESIDUAL_DIR
-from gym_legged.go1.recipes import OPTIONS, load_recipes, recipe_steps, reproduce, run_steps
+from gym_legged.go1.recipes import load_recipes, options, recipe_steps, reproduce, run_steps
 from gym_legged.go1.residual import ResidualEnsemble, ResidualMLP, load_residual
 from gym_legged.go1.skills import SKILLS
 
@@ -22,7 +22,7 @@ def test_each_shipped_recipe_is_the_chain_its_shipped_residual_records(skill):
     for name, member in zip(recipe["ship"], members):
         run, meta = recipe["runs"][name], member.meta
         assert meta["steps"] == total[name], name
-        for key, default in OPTIONS.items():
+        for key, default in options().items():
             # the files' meta holds every option but those added after they were made
             expected = meta.get(key, default)
             assert run[key] == expected, (name, key, run[key], expected)

@@ -30,6 +30,7 @@ and a run killed and resumed from a checkpoint draws other robots than one run t
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import re
@@ -41,11 +42,6 @@ from typing import Any
 import numpy as np
 
 from gym_legged.go1.residual import (
-    CONTACT_WEIGHT,
-    GAMMA,
-    HISTORY,
-    RESIDUAL_SCALE,
-    TRACKING_WEIGHT,
     ResidualEnsemble,
     ResidualMLP,
     load_residual,
@@ -53,25 +49,25 @@ from gym_legged.go1.residual import (
 )
 from gym_legged.go1.skills import SKILLS, check_skill
 
-__all__ = ["OPTIONS", "SHIPPED_RECIPES", "load_recipes", "recipe_steps", "reproduce", "run_steps"]
+__all__ = ["OPTION_NAMES", "SHIPPED_RECIPES", "load_recipes", "options", "recipe_steps", "reproduce", "run_steps"]
 
 #: The shipped chains of runs, one entry per skill.
 SHIPPED_RECIPES = Path(__file__).with_name("expert_recipes.json")
 
-#: A run's options and their values when absent (those of :func:`residual_train.train`).
-OPTIONS: dict[str, Any] = {
-    "seed": 0,
-    "num_envs": 128,
-    "randomization": "shifted",
-    "push_interval": 2.0,
-    "residual_scale": RESIDUAL_SCALE,
-    "gamma": GAMMA,
-    "tracking_weight": TRACKING_WEIGHT,
-    "contact_weight": CONTACT_WEIGHT,
-    "history": HISTORY,
-}
-_KEYS = {"name", "stages", "init_from", "note", *OPTIONS}
+#: A run's options: the keywords of :func:`~gym_legged.go1.residual_train.train` a recipe
+#: may set; absent, each takes train()'s default (:func:`options`).
+OPTION_NAMES = ("seed", "num_envs", "randomization", "push_interval", "residual_scale", "gamma", "tracking_weight",
+                "contact_weight", "history")  # fmt: skip
+_KEYS = {"name", "stages", "init_from", "note", *OPTION_NAMES}
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_.-]*$")
+
+
+def options() -> dict[str, Any]:
+    """Each run option's value when a recipe leaves it out: train()'s default, read off its signature."""
+    from gym_legged.go1.residual_train import train
+
+    params = inspect.signature(train).parameters
+    return {k: params[k].default for k in OPTION_NAMES}
 
 
 def _fail(source: str, where: str, problem: str) -> None:
@@ -92,6 +88,7 @@ def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
         raise ValueError(f"{source}: not a readable recipe file ({e})") from e
     if not isinstance(data, dict):
         _fail(source, "top level", "must be an object {skill: {runs, ship}}")
+    defaults = options()
     out: dict[str, dict] = {}
     for skill, entry in data.items():
         if skill.startswith("_"):  # comments
@@ -124,7 +121,7 @@ def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
             parent = run.get("init_from")
             if parent is not None and parent not in runs:
                 _fail(source, where, f"init_from {parent!r} is not an earlier run of {skill} (earlier: {list(runs)})")
-            runs[name] = {**OPTIONS, **run, "init_from": parent}
+            runs[name] = {**defaults, **run, "init_from": parent}
         ship = entry.get("ship")
         if not isinstance(ship, list) or not ship or not all(s in runs for s in ship) or len(set(ship)) < len(ship):
             _fail(source, f"{skill} ship", f"must list one or more distinct runs of {list(runs)}, got {ship!r}")
@@ -150,17 +147,19 @@ def _members(residual: ResidualMLP | ResidualEnsemble) -> list[ResidualMLP]:
 
 
 def _same_bits(a: ResidualMLP, b: ResidualMLP) -> bool:
-    ours = [*a.weights, *a.biases, a.obs_mean, a.obs_var]
-    theirs = [*b.weights, *b.biases, b.obs_mean, b.obs_var]
-    return len(ours) == len(theirs) and all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(ours, theirs))
+    """The same arrays as their files hold them (weights, biases, normalizer), bit for bit."""
+    ours, theirs = a.arrays(), b.arrays()
+    return ours.keys() == theirs.keys() and all(np.array_equal(ours[k], theirs[k]) for k in ours)
 
 
 def _check_folder(saved: Path, run: dict, where: str) -> None:
     """A run's folder that holds a checkpoint of other options would resume that run: refused."""
     if not saved.is_file():
         return
+    from gym_legged.go1.residual_train import RECIPE_DEFAULTS  # what a resumed run keeps from its checkpoint
+
     recipe = json.loads(saved.read_text())
-    keys = ("residual_scale", "gamma", "tracking_weight", "contact_weight", "history")
+    keys = [k for k in RECIPE_DEFAULTS if k in run]  # the estimator entries are not a recipe option
     differ = [f"{k} {recipe[k]} (recipe: {run[k]})" for k in keys if k in recipe and recipe[k] != run[k]]
     if differ:
         raise ValueError(f"{where}: {saved.parent} holds a run with {', '.join(differ)}; give another --work-dir")
