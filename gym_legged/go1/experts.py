@@ -89,10 +89,10 @@ GAITS: dict[str, GaitParams] = {
     # Pacing rolls the body towards the swinging side: a shorter cycle and stronger
     # attitude feedback hold it up.
     "pace": GaitParams(period=0.3, duty=0.55, offsets=(0.0, 0.5, 0.0, 0.5), attitude=0.4),
-    # Turning in place trots at 4 Hz: the body yaws back and forth within each stride, and
+    # Turning in place trots at 5 Hz: the body yaws back and forth within each stride, and
     # less so the shorter the stride (the generator alone at 0.3 rad/s: 300 % per-step
-    # error with a 0.4 s cycle, 57 % with 0.25 s; docs/experts.md).
-    "turn": GaitParams(period=0.25, duty=0.55, offsets=(0.0, 0.5, 0.5, 0.0)),
+    # error with a 0.4 s cycle, 57 % with 0.25 s, 37 % with 0.2 s; docs/experts.md).
+    "turn": GaitParams(period=0.2, duty=0.55, offsets=(0.0, 0.5, 0.5, 0.0)),
 }
 #: The gait each skill walks with: the turning skills trot in place, with a shorter cycle.
 SKILL_GAIT = {"trot": "trot", "pace": "pace", "turn_left": "turn", "turn_right": "turn"}
