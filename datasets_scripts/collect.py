@@ -2,7 +2,7 @@
 
     diffuseloco collect --out DIR --steps N [--robot go1] [--skills S ...] [--no-randomization]
         [--workers W] [--num-envs N] [--episode-steps T] [--goal-interval LO HI]
-        [--repo-id local/go1] [--push-to-hub REPO] [--seed S]
+        [--residual SKILL=NPZ ...] [--repo-id local/go1] [--push-to-hub REPO] [--seed S]
 
 (also ``python -m datasets_scripts.collect ...``). The work is split into ``W`` shards
 (``N / W`` pairs each), collected by ``W`` processes, each with its own vector env of up
@@ -26,7 +26,7 @@ import shutil
 import sys
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -48,7 +48,8 @@ class CollectionInterrupted(RuntimeError):
 
 # --------------------------------------------------------------------------- validation
 def make_plan(steps: int, skills: Sequence[str] | None, randomization: bool, workers: int, episode_steps: int,
-              goal_interval: Sequence[float], seed: int, robot: str) -> CollectPlan:  # fmt: skip
+              goal_interval: Sequence[float], seed: int, robot: str,
+              residuals: Mapping[str, str | Path] | None = None) -> CollectPlan:  # fmt: skip
     """A validated :class:`CollectPlan`; ValueError naming the problem and the fix."""
     if robot not in ROBOTS:
         raise ValueError(f"unknown robot {robot!r}; valid robots: {list(ROBOTS)}")
@@ -75,9 +76,34 @@ def make_plan(steps: int, skills: Sequence[str] | None, randomization: bool, wor
         raise ValueError(f"--goal-interval must satisfy 0.02 <= LO <= HI (seconds), got {lo:g} {hi:g}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"--seed must be a non-negative integer, got {seed!r}")
+    files = {}
+    for skill, path in (residuals or {}).items():
+        if skill not in skills:
+            raise ValueError(f"--residual {skill}=... names a skill this collection does not roll out; "
+                             f"collected skills: {skills} (add it to --skills, or drop the --residual)")  # fmt: skip
+        path = Path(path).expanduser()
+        if not path.is_file():
+            raise ValueError(f"--residual {skill}={str(path)!r}: no such file; give the .npz that "
+                             "diffuseloco train-experts --residual-dir wrote (DIR/<skill>.npz)")  # fmt: skip
+        files[skill] = str(path.resolve())  # absolute: the workers and a resume may run elsewhere
     return CollectPlan(steps=steps, skills=tuple(skills), randomization="dataset" if randomization else "friction_only",
                        episode_steps=episode_steps, goal_interval=(lo, hi), seed=seed,
-                       shards=min(workers, steps), robot=robot)  # fmt: skip
+                       shards=min(workers, steps), robot=robot, residuals=tuple(sorted(files.items())))  # fmt: skip
+
+
+def parse_residuals(values: Sequence[str] | None) -> dict[str, str]:
+    """``--residual SKILL=NPZ`` values as ``{skill: path}``; ValueError naming a malformed one."""
+    out: dict[str, str] = {}
+    for v in values or ():
+        skill, sep, path = v.partition("=")
+        if not sep or not skill or not path:
+            raise ValueError(f"--residual takes SKILL=NPZ (e.g. pace=outputs/r/pace.npz), got {v!r}")
+        if skill not in SKILLS:
+            raise ValueError(f"--residual {v!r}: unknown skill {skill!r}; valid skills: {list(SKILLS)}")
+        if skill in out:
+            raise ValueError(f"--residual names {skill!r} twice; give one file per skill")
+        out[skill] = path
+    return out
 
 
 def check_repo_id(repo_id: str, flag: str) -> str:
@@ -131,6 +157,8 @@ def command_line(out: Path, plan: CollectPlan, repo_id: str) -> str:
             "--repo-id", repo_id]  # fmt: skip
     if plan.randomization == "friction_only":
         args.append("--no-randomization")
+    for skill, path in plan.residuals:
+        args += ["--residual", f"{skill}={path}"]
     return shlex.join(args)
 
 
@@ -228,18 +256,21 @@ def collect(out: str | Path, steps: int = DEFAULT_STEPS, skills: Sequence[str] |
             randomization: bool = True, workers: int = 1, num_envs: int = DEFAULT_NUM_ENVS,
             episode_steps: int = DEFAULT_EPISODE_STEPS, goal_interval: Sequence[float] = DEFAULT_GOAL_INTERVAL,
             seed: int = 0, repo_id: str = DEFAULT_REPO_ID, push_to_hub: str | None = None, robot: str = "go1",
-            progress: bool = True) -> dict[str, Any]:  # fmt: skip
+            residuals: Mapping[str, str | Path] | None = None, progress: bool = True) -> dict[str, Any]:  # fmt: skip
     """Collect (or resume, or find finished) the dataset at ``out``; push it if asked.
 
     Returns a report: ``out``, ``status`` (``"collected"`` or ``"already complete"``),
     ``stats`` (pairs, episodes, per-skill counts, falls dropped, ...), ``pairs_this_run``,
     ``collect_s`` (until the last shard finished collecting), ``total_s``,
     ``pairs_per_s`` (this run's pairs over ``collect_s``), ``pushed`` (repo id or None).
-    Raises ValueError on bad input before touching anything.
+    ``residuals`` maps a skill to a residual file its expert rolls out in place of the
+    shipped one (:func:`~gym_legged.go1.experts.make_expert`); the dataset records its
+    sha256 with the other experts' files. Raises ValueError on bad input before touching
+    anything.
     """
     t_start = time.perf_counter()
     out = Path(out)
-    plan = make_plan(steps, skills, randomization, workers, episode_steps, goal_interval, seed, robot)
+    plan = make_plan(steps, skills, randomization, workers, episode_steps, goal_interval, seed, robot, residuals)
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"--num-envs must be at least 1, got {num_envs!r}")
     check_repo_id(repo_id, "--repo-id")
@@ -260,7 +291,7 @@ def collect(out: str | Path, steps: int = DEFAULT_STEPS, skills: Sequence[str] |
     else:
         from datasets_scripts.lerobot_io import expert_description
 
-        experts = expert_description(plan.skills)
+        experts = expert_description(plan.skills, plan.residual_files())
         if state == "resume":
             manifest = found
             if manifest.version != STAGING_VERSION:
@@ -419,6 +450,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"episode length T in 50 Hz steps (default {DEFAULT_EPISODE_STEPS} = 20 s)")  # fmt: skip
     p.add_argument("--goal-interval", type=float, nargs=2, default=DEFAULT_GOAL_INTERVAL, metavar=("LO", "HI"),
                    help="seconds between goal draws, uniform (default 1 4)")  # fmt: skip
+    p.add_argument("--residual", action="append", default=None, metavar="SKILL=NPZ",
+                   help="roll SKILL's expert out with this residual file in place of the shipped one (e.g. one "
+                   "that train-experts --residual-dir wrote); repeat for several skills")  # fmt: skip
     p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help=f"the dataset's repo id (default {DEFAULT_REPO_ID})")
     p.add_argument("--push-to-hub", default=None, metavar="REPO", help="upload the finished dataset to this Hub repo")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
@@ -431,7 +465,8 @@ def run_cli(args: argparse.Namespace) -> int:
         report = collect(args.out, steps=args.steps, skills=args.skills, randomization=not args.no_randomization,
                          workers=args.workers, num_envs=args.num_envs, episode_steps=args.episode_steps,
                          goal_interval=args.goal_interval, seed=args.seed, repo_id=args.repo_id,
-                         push_to_hub=args.push_to_hub, robot=args.robot, progress=not args.quiet)  # fmt: skip
+                         push_to_hub=args.push_to_hub, robot=args.robot, residuals=parse_residuals(args.residual),
+                         progress=not args.quiet)  # fmt: skip
     except (CollectionInterrupted, KeyboardInterrupt) as e:
         why = str(e) or "interrupted; the committed episodes are kept: rerun the same command to resume"
         print(f"diffuseloco collect: {why}", file=sys.stderr)

@@ -15,7 +15,7 @@ import dataclasses
 import json
 import os
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -161,13 +161,18 @@ def read_description(root: Path) -> dict[str, Any] | None:
     return entry if isinstance(entry, dict) else None
 
 
-def expert_description(skills: Sequence[str]) -> dict[str, Any]:
-    """Each expert's class, gait parameters, residual and gyro estimator (file digests) and command range."""
+def expert_description(skills: Sequence[str], residual_files: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """Each expert's class, gait parameters, residual and gyro estimator (file digests) and command range.
+
+    ``residual_files`` (``{skill: path}``) names the residuals rolled out in place of the
+    shipped ones; their entries carry the ``file`` besides the digest.
+    """
     from gym_legged.go1.experts import make_expert
 
+    residual_files = residual_files or {}
     out = {}
     for s in skills:
-        e = make_expert(s)
+        e = make_expert(s, residual_file=residual_files.get(s))
         out[s] = {
             "policy": f"{type(e).__module__}.{type(e).__name__}",
             "command_range": {
@@ -180,6 +185,8 @@ def expert_description(skills: Sequence[str]) -> dict[str, Any]:
         residual = getattr(e, "residual", None)
         if residual is not None:
             out[s]["residual"] = {"sha256": residual.digest, "steps": residual.meta.get("steps")}
+            if s in residual_files:
+                out[s]["residual"]["file"] = residual_files[s]
         estimator = getattr(e, "estimator", None)
         if estimator is not None:  # the residual's meta names it too; here for a reader of the manifest
             out[s]["estimator"] = {"sha256": estimator.digest, "window": estimator.window}
@@ -216,13 +223,15 @@ def card_text(description: dict[str, Any]) -> str:
         + ", ".join(f"{i} = `{s}`" for i, s in enumerate(description["skills"]))
         + "; `task` holds the same name.",
         "",
-        "| skill | expert | vx (m/s) | vy (m/s) | wz (rad/s) | episodes | pairs | falls dropped |",
-        "|---|---|---|---|---|---|---|---|",
+        "| skill | expert | residual (sha256) | vx (m/s) | vy (m/s) | wz (rad/s) | episodes | pairs | falls dropped |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for s, e in description["experts"].items():
         r = e["command_range"]
+        digest = e.get("residual", {}).get("sha256")
         lines.append(
-            f"| {s} | `{e['policy']}` | {r['vx'][0]:g}–{r['vx'][1]:g} | {r['vy'][0]:g}–{r['vy'][1]:g} "
+            f"| {s} | `{e['policy']}` | {f'`{digest[:12]}…`' if digest else '–'} "
+            f"| {r['vx'][0]:g}–{r['vx'][1]:g} | {r['vy'][0]:g}–{r['vy'][1]:g} "
             f"| {r['wz'][0]:g}–{r['wz'][1]:g} | {st['episodes_by_skill'].get(s, 0):,} "
             f"| {st['pairs_by_skill'].get(s, 0):,} | {st['falls_by_skill'].get(s, 0):,} |"
         )

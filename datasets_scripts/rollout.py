@@ -169,7 +169,8 @@ class ShardCollector:
             ENV_ID, num_envs=n, num_threads=min(self.num_threads, n), max_episode_steps=2**62,
             randomization=plan.randomization, command_resample_interval=NO_RESAMPLING, obs_type="dict",
         )  # fmt: skip
-        experts = {s: make_expert(s) for s in plan.skills}
+        files = plan.residual_files()
+        experts = {s: make_expert(s, residual_file=files.get(s)) for s in plan.skills}
         for e in experts.values():
             e.reset(n)
         skill_ids = np.array([SKILLS.index(s) for s in plan.skills])

@@ -67,6 +67,8 @@ class CollectPlan:
         shards: number of shards (the ``--workers`` of the first run); shard ``k`` collects
             ``quotas()[k]`` pairs.
         robot: robot name (``"go1"``).
+        residuals: ``(skill, absolute path)`` pairs, sorted: residual files rolled out in
+            place of the shipped ones (``--residual``); empty for the shipped experts.
     """
 
     steps: int
@@ -77,6 +79,11 @@ class CollectPlan:
     seed: int
     shards: int
     robot: str = "go1"
+    residuals: tuple[tuple[str, str], ...] = ()
+
+    def residual_files(self) -> dict[str, str]:
+        """``{skill: residual file}`` for the skills whose expert runs another residual."""
+        return dict(self.residuals)
 
     def quotas(self) -> list[int]:
         """Pairs per shard: ``steps`` split as evenly as possible, (shards,)."""
@@ -87,6 +94,7 @@ class CollectPlan:
         d = asdict(self)
         d["skills"] = list(self.skills)
         d["goal_interval"] = list(self.goal_interval)
+        d["residuals"] = self.residual_files()
         return d
 
     @classmethod
@@ -95,6 +103,7 @@ class CollectPlan:
             steps=int(d["steps"]), skills=tuple(d["skills"]), randomization=str(d["randomization"]),
             episode_steps=int(d["episode_steps"]), goal_interval=tuple(float(v) for v in d["goal_interval"]),
             seed=int(d["seed"]), shards=int(d["shards"]), robot=str(d.get("robot", "go1")),
+            residuals=tuple(sorted((str(k), str(v)) for k, v in d.get("residuals", {}).items())),
         )  # fmt: skip
 
     def differences(self, other: CollectPlan) -> list[str]:

@@ -302,8 +302,11 @@ def test_push_to_hub_uploads_the_dataset_and_its_card(run, monkeypatch, capsys):
     card = hub.card
     assert "3,000 (state, action, goal) pairs" in card
     assert "diffuseloco collect --out" in card and "--steps 3000" in card and "--seed 7" in card
+    from gym_legged.go1.residual import residual_path
+
     for skill in SKILLS:
-        assert f"| {skill} | `gym_legged.go1.residual.ResidualExpert` |" in card
+        digest = hashlib.sha256(residual_path(skill).read_bytes()).hexdigest()
+        assert f"| {skill} | `gym_legged.go1.residual.ResidualExpert` | `{digest[:12]}…` |" in card
     assert "| `friction_range` | 0.25 – 1.75 |" in card and "| `added_mass_range` | -0.5 – 0.5 |" in card
     assert "arxiv.org/abs/2404.19264" in card and "LeRobot" in card
 
@@ -359,3 +362,59 @@ def test_episode_length_fills_the_last_round_evenly():
     assert rollout.episode_length(300, 100, 4, 1000, 250) == 250
     assert rollout.episode_length(120, 100, 4, 1000, 250) == 120
     assert rollout.episode_length(90, 0, 2, 100, 250) == 90  # the minimum is capped at T
+
+
+def test_residual_override_is_rolled_out_and_recorded(tmp_path, capsys):
+    """``--residual SKILL=NPZ``: that file's expert makes the episodes, and the dataset says so."""
+    from gym_legged.go1.residual import load_residual, residual_path
+
+    shipped = load_residual(residual_path("pace"))
+    member = shipped.members[0] if hasattr(shipped, "members") else shipped  # a pace residual, not the shipped file
+    other = member.save(tmp_path / "r" / "pace.npz")
+    digest = hashlib.sha256(other.read_bytes()).hexdigest()
+    assert digest != shipped.digest
+    tiny = {"steps": 40, "skills": ["pace"], "workers": 1, "num_envs": 1, "episode_steps": 20, "seed": 3,
+            "progress": False}  # fmt: skip
+    collect(tmp_path / "ds", **tiny, residuals={"pace": other})
+    collect(tmp_path / "ds_shipped", **tiny)
+
+    def read(root):
+        info = json.loads((root / "meta" / "info.json").read_text())["diffuseloco"]
+        actions = np.concatenate([pq.read_table(p)["action"].to_numpy(zero_copy_only=False).tolist()
+                                  for p in sorted((root / "data").rglob("*.parquet"))])  # fmt: skip
+        return info, np.asarray(actions, dtype=np.float32)
+
+    import pyarrow.parquet as pq
+
+    info, actions = read(tmp_path / "ds")
+    info_shipped, actions_shipped = read(tmp_path / "ds_shipped")
+    assert info["experts"]["pace"]["residual"] == {"sha256": digest, "steps": member.meta.get("steps"),
+                                                   "file": str(other.resolve())}  # fmt: skip
+    assert info_shipped["experts"]["pace"]["residual"]["sha256"] == shipped.digest
+    assert info["plan"]["residuals"] == {"pace": str(other.resolve())}
+    assert f"--residual pace={other.resolve()}" in info["command"]
+    # Same seed, same goals and dynamics: only the residual differs, and so do the actions.
+    assert actions.shape == actions_shipped.shape == (40, 12)
+    assert np.abs(actions - actions_shipped).max() > 1e-3
+
+    # The finished dataset is not mistaken for one made by the shipped expert.
+    with pytest.raises(ValueError, match=r"other settings \(residuals: .*pace.* != \{\}\)"):
+        collect(tmp_path / "ds", **tiny)
+
+    # Bad --residual values are refused before anything is made.
+    trot_file = residual_path("trot")
+    fresh = tmp_path / "fresh"
+    cases = [
+        (["--residual", "pace"], "--residual takes SKILL=NPZ"),
+        (["--residual", f"gallop={other}"], "unknown skill 'gallop'"),
+        (["--residual", f"pace={tmp_path / 'nope.npz'}"], "no such file"),
+        (["--residual", f"trot={trot_file}"], "names a skill this collection does not roll out"),
+        (["--residual", f"pace={trot_file}"], "is a residual of 'trot', not of 'pace'"),
+        (["--residual", f"pace={other}", "--residual", f"pace={other}"], "names 'pace' twice"),
+    ]
+    capsys.readouterr()  # what the collections above printed
+    for extra, message in cases:
+        assert main(["collect", "--out", str(fresh), "--steps", "10", "--skills", "pace", *extra, "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.startswith("diffuseloco collect: error:"), err
+    assert not fresh.exists()

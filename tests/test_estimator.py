@@ -225,7 +225,7 @@ def test_dataset_manifest_names_the_estimator_an_expert_runs_with(tmp_path, monk
 
     est = _saved(tmp_path)
     expert = ResidualExpert("turn_right", _mlp({"estimator": est.record()}), estimator=est)
-    monkeypatch.setattr("gym_legged.go1.experts.make_expert", lambda skill: expert)
+    monkeypatch.setattr("gym_legged.go1.experts.make_expert", lambda skill, residual_file=None: expert)
     entry = expert_description(["turn_right"])["turn_right"]
     assert entry["estimator"] == {"sha256": est.digest, "window": 3}
     assert entry["residual"]["sha256"] is None  # a residual built in memory has no file

@@ -260,14 +260,29 @@ def trained_params(skill: str, path: Path = TRAINED_PARAMS) -> GaitParams:
     return dataclasses.replace(base, **entry["params"])
 
 
-def make_expert(skill: str, residual: bool = True) -> LocomotionPolicy:
+def make_expert(skill: str, residual: bool = True, residual_file: str | Path | None = None) -> LocomotionPolicy:
     """The shipped expert for ``skill`` (one of :data:`SKILLS`).
 
     The gait expert with its trained parameters, plus its trained RL residual when one
     ships (``RESIDUAL_DIR/<skill>.npz``) and ``residual`` is true; ``residual=False`` gives
-    the bare gait generator.
+    the bare gait generator. ``residual_file`` puts another residual of the skill in the
+    shipped one's place (one that ``diffuseloco train-experts --residual-dir`` wrote);
+    ValueError if it is missing, unreadable or trained for another skill.
     """
     gait = GaitExpert(skill, trained_params(skill))
+    if residual_file is not None:
+        from gym_legged.go1.residual import ResidualExpert, load_residual
+
+        path = Path(residual_file)
+        if not path.is_file():
+            raise ValueError(f"the {skill} residual {str(path)!r} does not exist; give the .npz file that "
+                             "diffuseloco train-experts wrote (RESIDUAL_DIR/<skill>.npz)")  # fmt: skip
+        loaded = load_residual(path)
+        trained_for = loaded.meta.get("skill")
+        if trained_for != skill:
+            raise ValueError(f"{str(path)!r} is a residual of {trained_for!r}, not of {skill!r}; give a {skill} "
+                             f"residual (diffuseloco train-experts --skills {skill} writes one)")  # fmt: skip
+        return ResidualExpert(skill, loaded, gait)
     if residual:
         from gym_legged.go1.residual import ResidualExpert, load_residual, residual_path
 
