@@ -403,7 +403,7 @@ def _run(staging: Staging, manifest: Manifest, workers: int, num_envs: int, prog
             tmp = staging.root / "merged.tmp"
             shutil.rmtree(tmp, ignore_errors=True)
             merge_shards([staging.shard_dataset(k) for k in range(plan.shards)], tmp, manifest.repo_id,
-                         describe(manifest, stats))  # fmt: skip
+                         describe(manifest, stats), progress=progress)  # fmt: skip
             fault("merge")
             fsync_and_rename(tmp, staging.merged)
         staging.publish(fault)

@@ -138,12 +138,21 @@ def write_shard(records: Sequence[EpisodeRecord], root: Path, repo_id: str,
     ds.finalize()
 
 
-def merge_shards(shard_roots: Sequence[Path], root: Path, repo_id: str, description: dict[str, Any]) -> None:
+def merge_shards(shard_roots: Sequence[Path], root: Path, repo_id: str, description: dict[str, Any],
+                 progress: bool = True) -> None:  # fmt: skip
     """Aggregate the shard datasets (in order) into a new dataset at ``root`` with
-    LeRobot's ``aggregate_datasets``, then add ``description`` as ``info.json["diffuseloco"]``."""
-    from lerobot.datasets.aggregate import aggregate_datasets
+    LeRobot's ``aggregate_datasets``, then add ``description`` as ``info.json["diffuseloco"]``.
+    ``progress=False`` silences LeRobot's own progress bars there (``collect --quiet``)."""
+    import functools
+    import types
+    from unittest import mock
 
-    aggregate_datasets([repo_id] * len(shard_roots), repo_id, roots=list(shard_roots), aggr_root=root)
+    import tqdm
+    from lerobot.datasets import aggregate
+
+    quiet = types.SimpleNamespace(tqdm=functools.partial(tqdm.tqdm, disable=True))
+    with contextlib.nullcontext() if progress else mock.patch.object(aggregate, "tqdm", quiet):
+        aggregate.aggregate_datasets([repo_id] * len(shard_roots), repo_id, roots=list(shard_roots), aggr_root=root)
     info_path = root / "meta" / "info.json"
     info = json.loads(info_path.read_text())
     info[INFO_KEY] = description

@@ -375,8 +375,10 @@ def test_residual_override_is_rolled_out_and_recorded(tmp_path, capsys):
     assert digest != shipped.digest
     tiny = {"steps": 40, "skills": ["pace"], "workers": 1, "num_envs": 1, "episode_steps": 20, "seed": 3,
             "progress": False}  # fmt: skip
+    capsys.readouterr()
     collect(tmp_path / "ds", **tiny, residuals={"pace": other})
     collect(tmp_path / "ds_shipped", **tiny)
+    assert capsys.readouterr().err == ""  # progress=False: no bars, LeRobot's own included
 
     def read(root):
         info = json.loads((root / "meta" / "info.json").read_text())["diffuseloco"]
@@ -412,7 +414,6 @@ def test_residual_override_is_rolled_out_and_recorded(tmp_path, capsys):
         (["--residual", f"pace={trot_file}"], "is a residual of 'trot', not of 'pace'"),
         (["--residual", f"pace={other}", "--residual", f"pace={other}"], "names 'pace' twice"),
     ]
-    capsys.readouterr()  # what the collections above printed
     for extra, message in cases:
         assert main(["collect", "--out", str(fresh), "--steps", "10", "--skills", "pace", *extra, "--quiet"]) == 2
         err = capsys.readouterr().err
