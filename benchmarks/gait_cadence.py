@@ -16,15 +16,16 @@ import gymnasium as gym
 import numpy as np
 
 import gym_legged  # noqa: F401  (registers the envs)
-from lerobot_diffuseloco.evaluation import DEFAULT_ENV, TASKS, make_policy
+from gym_legged.go1.constants import CONTROL_DT
+from lerobot_diffuseloco.evaluation import CONDITIONS, DEFAULT_ENV, TASKS, make_policy
 
 SETTLE, MEASURE = 50, 250
 
 
 def cadence(spec: str, task: str, robots: int, seed: int) -> dict:
     policy = make_policy(spec, DEFAULT_ENV)
-    envs = gym.make_vec(DEFAULT_ENV, num_envs=robots, fixed_command=TASKS[task].command, randomization="none",
-                        max_episode_steps=SETTLE + MEASURE + 1)  # fmt: skip
+    envs = gym.make_vec(DEFAULT_ENV, num_envs=robots, fixed_command=TASKS[task].command,
+                        randomization=CONDITIONS["nominal"], max_episode_steps=SETTLE + MEASURE + 1)  # fmt: skip
     obs, _ = envs.reset(seed=seed)
     if callable(getattr(policy, "seed", None)):
         policy.seed(seed)
@@ -40,7 +41,7 @@ def cadence(spec: str, task: str, robots: int, seed: int) -> dict:
             counted[k - SETTLE] = alive
     envs.close()
     touchdowns = (contacts[1:] & ~contacts[:-1]) & counted[1:, :, None]
-    seconds = counted[1:].sum() * 0.02
+    seconds = counted[1:].sum() * CONTROL_DT
     return {
         "touchdowns_per_foot_per_s": float(touchdowns.sum() / 4 / seconds) if seconds else float("nan"),
         "stance_share": float(contacts[counted].mean()) if counted.any() else float("nan"),

@@ -270,23 +270,22 @@ def make_expert(skill: str, residual: bool = True, residual_file: str | Path | N
     ValueError if it is missing, unreadable or trained for another skill.
     """
     gait = GaitExpert(skill, trained_params(skill))
-    if residual_file is not None:
-        from gym_legged.go1.residual import ResidualExpert, load_residual
+    if residual_file is None and not residual:
+        return gait
+    from gym_legged.go1.residual import ResidualExpert, load_residual, residual_path
 
-        path = Path(residual_file)
-        if not path.is_file():
-            raise ValueError(f"the {skill} residual {str(path)!r} does not exist; give the .npz file that "
-                             "diffuseloco train-experts wrote (RESIDUAL_DIR/<skill>.npz)")  # fmt: skip
-        loaded = load_residual(path)
-        trained_for = loaded.meta.get("skill")
-        if trained_for != skill:
-            raise ValueError(f"{str(path)!r} is a residual of {trained_for!r}, not of {skill!r}; give a {skill} "
-                             f"residual (diffuseloco train-experts --skills {skill} writes one)")  # fmt: skip
-        return ResidualExpert(skill, loaded, gait)
-    if residual:
-        from gym_legged.go1.residual import ResidualExpert, load_residual, residual_path
-
+    if residual_file is None:
         path = residual_path(skill)
-        if path.exists():
-            return ResidualExpert(skill, load_residual(path), gait)
-    return gait
+        if not path.exists():
+            return gait
+        return ResidualExpert(skill, load_residual(path), gait)
+    path = Path(residual_file)
+    if not path.is_file():
+        raise ValueError(f"the {skill} residual {str(path)!r} does not exist; give the .npz file that "
+                         "diffuseloco train-experts wrote (RESIDUAL_DIR/<skill>.npz)")  # fmt: skip
+    loaded = load_residual(path)
+    trained_for = loaded.meta.get("skill")
+    if trained_for != skill:
+        raise ValueError(f"{str(path)!r} is a residual of {trained_for!r}, not of {skill!r}; give a {skill} "
+                         f"residual (diffuseloco train-experts --skills {skill} writes one)")  # fmt: skip
+    return ResidualExpert(skill, loaded, gait)
