@@ -146,6 +146,26 @@ def _readings(n, k):
     return ro
 
 
+def test_a_residual_file_runs_on_the_gait_parameters_it_records(tmp_path):
+    """make_expert(residual_file=F) rebuilds the generator F was trained on (a residual
+    shipped before, from git, with the gait parameters of its day), not the shipped one."""
+    shipped = make_expert("trot", residual=False).params
+    other = dataclasses.replace(shipped, period=shipped.period + 0.05, offsets=(0.0, 0.5, 0.5, 0.0))
+    mlp = _tiny_mlp({"skill": "trot", "gait_params": dataclasses.asdict(other)}, seed=5)
+    path = mlp.save(tmp_path / "older.npz")
+    expert = make_expert("trot", residual_file=path)
+    assert expert.params == other and expert.params != shipped
+    by_hand = ResidualExpert("trot", ResidualMLP.load(path), GaitExpert("trot", other))
+    expert.reset(3)
+    by_hand.reset(3)
+    np.testing.assert_array_equal(expert.act(_obs()), by_hand.act(_obs()))
+    with pytest.raises(ValueError, match=r"trained on other gait parameters \(differing: \['period'\]\)"):
+        ResidualExpert("trot", ResidualMLP.load(path))  # the shipped generator still refuses it
+    future = _tiny_mlp({"skill": "trot", "gait_params": dataclasses.asdict(other) | {"hop": 1.0}})
+    with pytest.raises(ValueError, match=r"records gait parameters \['hop'\] that this version's gait does not have"):
+        make_expert("trot", residual_file=future.save(tmp_path / "future.npz"))
+
+
 def test_sensor_history_keeps_the_earlier_readings_oldest_first():
     h = SensorHistory(3)
 

@@ -266,8 +266,11 @@ def make_expert(skill: str, residual: bool = True, residual_file: str | Path | N
     The gait expert with its trained parameters, plus its trained RL residual when one
     ships (``RESIDUAL_DIR/<skill>.npz``) and ``residual`` is true; ``residual=False`` gives
     the bare gait generator. ``residual_file`` puts another residual of the skill in the
-    shipped one's place (one that ``diffuseloco train-experts --residual-dir`` wrote);
-    ValueError if it is missing, unreadable or trained for another skill.
+    shipped one's place (one that ``diffuseloco train-experts --residual-dir`` wrote, or a
+    residual shipped before, from git), on the gait parameters it records it was trained on
+    (its ``meta["gait_params"]``; the shipped ones where it records none); ValueError if it
+    is missing, unreadable, trained for another skill, or records parameters this version's
+    gait does not have.
     """
     gait = GaitExpert(skill, trained_params(skill))
     if residual_file is None and not residual:
@@ -288,4 +291,14 @@ def make_expert(skill: str, residual: bool = True, residual_file: str | Path | N
     if trained_for != skill:
         raise ValueError(f"{str(path)!r} is a residual of {trained_for!r}, not of {skill!r}; give a {skill} "
                          f"residual (diffuseloco train-experts --skills {skill} writes one)")  # fmt: skip
+    recorded = loaded.meta.get("gait_params")
+    if recorded is not None:
+        unknown = sorted(set(recorded) - {f.name for f in dataclasses.fields(GaitParams)})
+        if unknown:
+            raise ValueError(
+                f"{str(path)!r} records gait parameters {unknown} that this version's gait does not have; "
+                f"retrain it (diffuseloco train-experts --skills {skill})"
+            )
+        recorded = {k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items()}  # JSON lists
+        gait = GaitExpert(skill, dataclasses.replace(GAITS[SKILL_GAIT[skill]], **recorded))
     return ResidualExpert(skill, loaded, gait)
