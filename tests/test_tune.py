@@ -46,3 +46,14 @@ def test_bad_arguments_are_clear_errors(tmp_path):
         tune.train("gallop", tmp_path / "p.json")
     with pytest.raises(ValueError, match="elites must be in"):
         tune.train("trot", tmp_path / "p.json", population=2, elites=2)
+
+
+def test_a_parameters_file_from_another_version_is_refused_by_name(tmp_path):
+    """A parameter this version's gait lacks names itself and the command that rewrites the file."""
+    out = tmp_path / "params.json"
+    out.write_text(json.dumps({"trot": {"params": {"period": 0.4, "hop": 1.0}}}))
+    with pytest.raises(ValueError, match=r"\(trot\) records gait parameters \['hop'\] .*--method gait --skills trot"):
+        trained_params("trot", out)
+    out.write_text(json.dumps({"trot": {"params": {"period": 0.4, "offsets": [0.0, 0.5, 0.5, 0.0]}}}))
+    loaded = trained_params("trot", out)
+    assert loaded.period == 0.4 and loaded.offsets == (0.0, 0.5, 0.5, 0.0)  # JSON lists come back as tuples

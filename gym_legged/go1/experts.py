@@ -257,7 +257,21 @@ def trained_params(skill: str, path: Path = TRAINED_PARAMS) -> GaitParams:
     entry = json.loads(path.read_text()).get(skill)
     if not entry:
         return base
-    return dataclasses.replace(base, **entry["params"])
+    fix = f"search it again (diffuseloco train-experts --method gait --skills {skill})"
+    return gait_params(skill, entry["params"], f"{str(path)!r} ({skill})", fix)
+
+
+def gait_params(skill: str, given: dict, source: str, fix: str) -> GaitParams:
+    """``skill``'s gait defaults with the parameters in ``given`` (a JSON object) in their place.
+
+    ValueError naming ``source`` and ``fix`` if ``given`` holds a parameter this version's
+    :class:`GaitParams` does not have (a file written by another version).
+    """
+    unknown = sorted(set(given) - {f.name for f in dataclasses.fields(GaitParams)})
+    if unknown:
+        raise ValueError(f"{source} records gait parameters {unknown} that this version's gait does not have; {fix}")
+    given = {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}  # JSON has lists, not tuples
+    return dataclasses.replace(GAITS[SKILL_GAIT[check_skill(skill)]], **given)
 
 
 def make_expert(skill: str, residual: bool = True, residual_file: str | Path | None = None) -> LocomotionPolicy:
@@ -272,14 +286,13 @@ def make_expert(skill: str, residual: bool = True, residual_file: str | Path | N
     is missing, unreadable, trained for another skill, or records parameters this version's
     gait does not have.
     """
-    gait = GaitExpert(skill, trained_params(skill))
-    if residual_file is None and not residual:
-        return gait
     from gym_legged.go1.residual import ResidualExpert, load_residual, residual_path
 
+    check_skill(skill)
     if residual_file is None:
+        gait = GaitExpert(skill, trained_params(skill))
         path = residual_path(skill)
-        if not path.exists():
+        if not residual or not path.exists():
             return gait
         return ResidualExpert(skill, load_residual(path), gait)
     path = Path(residual_file)
@@ -292,13 +305,9 @@ def make_expert(skill: str, residual: bool = True, residual_file: str | Path | N
         raise ValueError(f"{str(path)!r} is a residual of {trained_for!r}, not of {skill!r}; give a {skill} "
                          f"residual (diffuseloco train-experts --skills {skill} writes one)")  # fmt: skip
     recorded = loaded.meta.get("gait_params")
-    if recorded is not None:
-        unknown = sorted(set(recorded) - {f.name for f in dataclasses.fields(GaitParams)})
-        if unknown:
-            raise ValueError(
-                f"{str(path)!r} records gait parameters {unknown} that this version's gait does not have; "
-                f"retrain it (diffuseloco train-experts --skills {skill})"
-            )
-        recorded = {k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items()}  # JSON lists
-        gait = GaitExpert(skill, dataclasses.replace(GAITS[SKILL_GAIT[skill]], **recorded))
-    return ResidualExpert(skill, loaded, gait)
+    if recorded is None:
+        params = trained_params(skill)
+    else:
+        fix = f"retrain it (diffuseloco train-experts --skills {skill})"
+        params = gait_params(skill, recorded, repr(str(path)), fix)
+    return ResidualExpert(skill, loaded, GaitExpert(skill, params))
