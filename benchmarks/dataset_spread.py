@@ -13,6 +13,7 @@ docs/experts-log.md (nineteenth session) compares the 2026-12-15 trot with today
 import argparse
 import glob
 import json
+import re
 
 import numpy as np
 import pyarrow as pa
@@ -21,10 +22,11 @@ import pyarrow.parquet as pq
 COLUMNS = ["observation.state", "observation.environment_state", "action", "skill", "episode_index"]
 
 
-def load(root: str) -> dict[str, np.ndarray]:
-    files = sorted(glob.glob(f"{root}/data/chunk-*/*.parquet"))
+def load(root: str, data_path: str) -> dict[str, np.ndarray]:
+    pattern = re.sub(r"\{[^}]*\}", "*", data_path)  # info.json's data_path, its indices as wildcards
+    files = sorted(glob.glob(f"{root}/{pattern}"))
     if not files:
-        raise SystemExit(f"{root!r} has no data/chunk-*/*.parquet; give a dataset folder diffuseloco collect wrote")
+        raise SystemExit(f"{root!r} has no {pattern}; give a dataset folder diffuseloco collect wrote")
     table = pa.concat_tables([pq.read_table(f, columns=COLUMNS) for f in files])
 
     def column(name: str) -> np.ndarray:
@@ -62,8 +64,9 @@ def main() -> None:
     keys = ["frames", "action_change", "action_std", "joint_pos_std", "joint_vel_std", "ang_vel_std", "linear_r2"]
     print(f"{'dataset':28s} {'skill':11s} " + " ".join(f"{k:>13s}" for k in keys))
     for root in args.datasets:
-        skills = json.load(open(f"{root}/meta/info.json"))["diffuseloco"]["skills"]
-        d = load(root)
+        info = json.load(open(f"{root}/meta/info.json"))
+        skills = info["diffuseloco"]["skills"]
+        d = load(root, info["data_path"])
         for index, skill in enumerate(skills):
             mask = d["skill"].reshape(-1) == index
             if mask.sum() < 2:
