@@ -39,7 +39,16 @@ def load(root: str, data_path: str) -> dict[str, np.ndarray]:
     return {name: column(name) for name in COLUMNS}
 
 
-def spread(d: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, float]:
+def state_columns(names: list[str]) -> dict[str, list[int]]:
+    """Indices of the joint angles, joint velocities and base angular velocity in ``observation.state``, by name."""
+    return {
+        "joint_pos": [i for i, n in enumerate(names) if n.endswith("_joint_pos")],
+        "joint_vel": [i for i, n in enumerate(names) if n.endswith("_joint_vel")],
+        "ang_vel": [i for i, n in enumerate(names) if n.startswith("base_ang_vel_")],
+    }
+
+
+def spread(d: dict[str, np.ndarray], mask: np.ndarray, cols: dict[str, list[int]]) -> dict[str, float]:
     state, goal, action = d["observation.state"][mask], d["observation.environment_state"][mask], d["action"][mask]
     episode = d["episode_index"][mask].reshape(-1)
     same = episode[1:] == episode[:-1]
@@ -50,9 +59,9 @@ def spread(d: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, float]:
         "frames": int(mask.sum()),
         "action_change": float(np.abs(np.diff(action, axis=0))[same].mean()),
         "action_std": float(action.std(0).mean()),
-        "joint_pos_std": float(state[:, 6:18].std(0).mean()),
-        "joint_vel_std": float(state[:, 18:30].std(0).mean()),
-        "ang_vel_std": float(state[:, 0:3].std(0).mean()),
+        "joint_pos_std": float(state[:, cols["joint_pos"]].std(0).mean()),
+        "joint_vel_std": float(state[:, cols["joint_vel"]].std(0).mean()),
+        "ang_vel_std": float(state[:, cols["ang_vel"]].std(0).mean()),
         "linear_r2": float(r2),
     }
 
@@ -67,11 +76,12 @@ def main() -> None:
         info = json.load(open(f"{root}/meta/info.json"))
         skills = info["diffuseloco"]["skills"]
         d = load(root, info["data_path"])
+        cols = state_columns(info["features"]["observation.state"]["names"])
         for index, skill in enumerate(skills):
             mask = d["skill"].reshape(-1) == index
             if mask.sum() < 2:
                 continue  # a skill this collection did not roll out
-            r = spread(d, mask)
+            r = spread(d, mask, cols)
             values = " ".join(f"{r[k]:13.3f}" for k in keys[1:])
             print(f"{root:28s} {skill:11s} {r['frames']:13d} {values}", flush=True)
 
