@@ -5,8 +5,11 @@
 For every skill of each LeRobot dataset written by ``diffuseloco collect``: its frames,
 the mean step-to-step change of the action within an episode, the std (over frames,
 averaged over the dimensions) of the action, the joint positions, the joint velocities and
-the base angular velocity, and the R² of a ridge fit of the action on the state and the
-goal (how much of the expert's action a linear map of what the learner sees explains).
+the base angular velocity, the R² of a ridge fit of the action on the state and the
+goal (how much of the expert's action a linear map of what the learner sees explains),
+and the R² of a ridge fit of the goal on the last ``--history`` states of the episode
+(how much of the command the state history the policy sees already shows; the goal
+components the skill holds fixed left out).
 docs/experts-log.md (nineteenth session) compares the 2026-12-15 trot with today's this way.
 """
 
@@ -48,13 +51,31 @@ def state_columns(names: list[str]) -> dict[str, list[int]]:
     }
 
 
-def spread(d: dict[str, np.ndarray], mask: np.ndarray, cols: dict[str, list[int]]) -> dict[str, float]:
+def ridge_r2(x: np.ndarray, y: np.ndarray) -> float:
+    """R² (variance-weighted over ``y``'s columns) of a ridge fit of ``y`` on ``x`` and a constant."""
+    x = np.concatenate([x, np.ones((len(x), 1))], axis=1).astype(np.float64)
+    w = np.linalg.solve(x.T @ x + 1e-3 * np.eye(x.shape[1]), x.T @ y)
+    return float(1.0 - (y - x @ w).var(0).sum() / y.var(0).sum())
+
+
+def history_rows(episode: np.ndarray, history: int) -> np.ndarray:
+    """Rows whose ``history - 1`` rows before them are of the same episode."""
+    ok = np.ones(len(episode), dtype=bool)
+    for lag in range(1, history):
+        ok[:lag] = False
+        ok[lag:] &= episode[lag:] == episode[:-lag]
+    return np.flatnonzero(ok)
+
+
+def spread(
+    d: dict[str, np.ndarray], mask: np.ndarray, cols: dict[str, list[int]], history: int = 8
+) -> dict[str, float]:
     state, goal, action = d["observation.state"][mask], d["observation.environment_state"][mask], d["action"][mask]
     episode = d["episode_index"][mask].reshape(-1)
     same = episode[1:] == episode[:-1]
-    x = np.concatenate([state, goal, np.ones((len(state), 1))], axis=1).astype(np.float64)
-    w = np.linalg.solve(x.T @ x + 1e-3 * np.eye(x.shape[1]), x.T @ action)
-    r2 = 1.0 - (action - x @ w).var(0).sum() / action.var(0).sum()
+    rows = history_rows(episode, history)
+    stacked = np.concatenate([state[rows - lag] for lag in range(history)], axis=1)
+    varying = goal.std(0) > 1e-6  # the command axes this skill's episodes vary
     return {
         "frames": int(mask.sum()),
         "action_change": float(np.abs(np.diff(action, axis=0))[same].mean()),
@@ -62,15 +83,20 @@ def spread(d: dict[str, np.ndarray], mask: np.ndarray, cols: dict[str, list[int]
         "joint_pos_std": float(state[:, cols["joint_pos"]].std(0).mean()),
         "joint_vel_std": float(state[:, cols["joint_vel"]].std(0).mean()),
         "ang_vel_std": float(state[:, cols["ang_vel"]].std(0).mean()),
-        "linear_r2": float(r2),
+        "linear_r2": ridge_r2(np.concatenate([state, goal], axis=1), action),
+        "goal_r2": ridge_r2(stacked, goal[rows][:, varying]) if varying.any() and len(rows) > 1 else float("nan"),
     }
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("datasets", nargs="+", metavar="DATASET_DIR")
+    p.add_argument("--history", type=int, default=8, help="states per window for goal_r2 (the policy's h; default 8)")
     args = p.parse_args()
+    if args.history < 1:
+        p.error(f"--history must be at least 1, got {args.history}")
     keys = ["frames", "action_change", "action_std", "joint_pos_std", "joint_vel_std", "ang_vel_std", "linear_r2"]
+    keys.append("goal_r2")
     print(f"{'dataset':28s} {'skill':11s} " + " ".join(f"{k:>13s}" for k in keys))
     for root in args.datasets:
         info = json.load(open(f"{root}/meta/info.json"))
@@ -81,7 +107,7 @@ def main() -> None:
             mask = d["skill"].reshape(-1) == index
             if mask.sum() < 2:
                 continue  # a skill this collection did not roll out
-            r = spread(d, mask, cols)
+            r = spread(d, mask, cols, args.history)
             values = " ".join(f"{r[k]:13.3f}" for k in keys[1:])
             print(f"{root:28s} {skill:11s} {r['frames']:13d} {values}", flush=True)
 
