@@ -61,8 +61,8 @@ def ridge_r2(x: np.ndarray, y: np.ndarray) -> float:
 def history_rows(episode: np.ndarray, history: int) -> np.ndarray:
     """Rows whose ``history - 1`` rows before them are of the same episode."""
     ok = np.ones(len(episode), dtype=bool)
+    ok[: history - 1] = False
     for lag in range(1, history):
-        ok[:lag] = False
         ok[lag:] &= episode[lag:] == episode[:-lag]
     return np.flatnonzero(ok)
 
@@ -95,8 +95,8 @@ def main() -> None:
     args = p.parse_args()
     if args.history < 1:
         p.error(f"--history must be at least 1, got {args.history}")
-    keys = ["frames", "action_change", "action_std", "joint_pos_std", "joint_vel_std", "ang_vel_std", "linear_r2"]
-    keys.append("goal_r2")
+    keys = ["frames", "action_change", "action_std", "joint_pos_std", "joint_vel_std", "ang_vel_std"]
+    keys += ["linear_r2", "goal_r2"]
     print(f"{'dataset':28s} {'skill':11s} " + " ".join(f"{k:>13s}" for k in keys))
     for root in args.datasets:
         info = json.load(open(f"{root}/meta/info.json"))
