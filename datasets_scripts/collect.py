@@ -2,7 +2,7 @@
 
     diffuseloco collect --out DIR --steps N [--robot go1] [--skills S ...] [--no-randomization]
         [--workers W] [--num-envs N] [--episode-steps T] [--goal-interval LO HI]
-        [--residual SKILL=NPZ ...] [--repo-id local/go1] [--push-to-hub REPO] [--seed S]
+        [--experts SET] [--residual SKILL=NPZ ...] [--repo-id local/go1] [--push-to-hub REPO] [--seed S]
 
 (also ``python -m datasets_scripts.collect ...``). The work is split into ``W`` shards
 (``N / W`` pairs each), collected by ``W`` processes, each with its own vector env of up
@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from datasets_scripts.staging import RETIRED, STAGE, STAGING_VERSION, CollectPlan, Manifest, Staging
+from gym_legged.go1.experts import EXPERT_SETS, expert_set_files
 from gym_legged.go1.skills import SKILLS
 
 ROBOTS = ("go1",)
@@ -48,9 +49,13 @@ class CollectionInterrupted(RuntimeError):
 
 # --------------------------------------------------------------------------- validation
 def make_plan(steps: int, skills: Sequence[str] | None, randomization: bool, workers: int, episode_steps: int,
-              goal_interval: Sequence[float], seed: int, robot: str,
-              residuals: Mapping[str, str | Path] | None = None) -> CollectPlan:  # fmt: skip
-    """A validated :class:`CollectPlan`; ValueError naming the problem and the fix."""
+              goal_interval: Sequence[float], seed: int, robot: str, residuals: Mapping[str, str | Path] | None = None,
+              expert_set: str = "shipped") -> CollectPlan:  # fmt: skip
+    """A validated :class:`CollectPlan`; ValueError naming the problem and the fix.
+
+    ``expert_set`` (a name of :data:`~gym_legged.go1.experts.EXPERT_SETS`) rolls the skills
+    out with that set's residuals; ``residuals`` (``--residual``) replace single ones on top.
+    """
     if robot not in ROBOTS:
         raise ValueError(f"unknown robot {robot!r}; valid robots: {list(ROBOTS)}")
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
@@ -76,7 +81,11 @@ def make_plan(steps: int, skills: Sequence[str] | None, randomization: bool, wor
         raise ValueError(f"--goal-interval must satisfy 0.02 <= LO <= HI (seconds), got {lo:g} {hi:g}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"--seed must be a non-negative integer, got {seed!r}")
+    if expert_set not in EXPERT_SETS:
+        raise ValueError(f"--experts {expert_set!r}: unknown expert set; valid sets: {list(EXPERT_SETS)}")
     files = {}
+    if expert_set != "shipped":
+        files = {s: str(p.resolve()) for s, p in expert_set_files(expert_set, skills).items()}
     for skill, path in (residuals or {}).items():
         if skill not in skills:
             raise ValueError(f"--residual {skill}=... names a skill this collection does not roll out; "
@@ -157,7 +166,13 @@ def command_line(out: Path, plan: CollectPlan, repo_id: str) -> str:
             "--repo-id", repo_id]  # fmt: skip
     if plan.randomization == "friction_only":
         args.append("--no-randomization")
-    for skill, path in plan.residuals:
+    residuals = dict(plan.residuals)
+    for name in EXPERT_SETS:  # a whole set, as the flag that names it
+        in_set = {s: str(p.resolve()) for s, p in expert_set_files(name, plan.skills).items()}
+        if name != "shipped" and residuals == in_set:
+            args += ["--experts", name]
+            residuals = {}
+    for skill, path in residuals.items():
         args += ["--residual", f"{skill}={path}"]
     return shlex.join(args)
 
@@ -256,7 +271,8 @@ def collect(out: str | Path, steps: int = DEFAULT_STEPS, skills: Sequence[str] |
             randomization: bool = True, workers: int = 1, num_envs: int = DEFAULT_NUM_ENVS,
             episode_steps: int = DEFAULT_EPISODE_STEPS, goal_interval: Sequence[float] = DEFAULT_GOAL_INTERVAL,
             seed: int = 0, repo_id: str = DEFAULT_REPO_ID, push_to_hub: str | None = None, robot: str = "go1",
-            residuals: Mapping[str, str | Path] | None = None, progress: bool = True) -> dict[str, Any]:  # fmt: skip
+            residuals: Mapping[str, str | Path] | None = None, expert_set: str = "shipped",
+            progress: bool = True) -> dict[str, Any]:  # fmt: skip
     """Collect (or resume, or find finished) the dataset at ``out``; push it if asked.
 
     Returns a report: ``out``, ``status`` (``"collected"`` or ``"already complete"``),
@@ -264,13 +280,15 @@ def collect(out: str | Path, steps: int = DEFAULT_STEPS, skills: Sequence[str] |
     ``collect_s`` (until the last shard finished collecting), ``total_s``,
     ``pairs_per_s`` (this run's pairs over ``collect_s``), ``pushed`` (repo id or None).
     ``residuals`` maps a skill to a residual file its expert rolls out in place of the
-    shipped one (:func:`~gym_legged.go1.experts.make_expert`); the dataset records its
-    sha256 with the other experts' files. Raises ValueError on bad input before touching
-    anything.
+    shipped one (:func:`~gym_legged.go1.experts.make_expert`), ``expert_set`` names a set
+    of residuals for every skill (``"2026-12-15"``: the default policy's dataset's experts);
+    the dataset records each file's sha256 with the other experts' files. Raises ValueError
+    on bad input before touching anything.
     """
     t_start = time.perf_counter()
     out = Path(out)
-    plan = make_plan(steps, skills, randomization, workers, episode_steps, goal_interval, seed, robot, residuals)
+    plan = make_plan(steps, skills, randomization, workers, episode_steps, goal_interval, seed, robot, residuals,
+                     expert_set)  # fmt: skip
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"--num-envs must be at least 1, got {num_envs!r}")
     check_repo_id(repo_id, "--repo-id")
@@ -450,6 +468,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"episode length T in 50 Hz steps (default {DEFAULT_EPISODE_STEPS} = 20 s)")  # fmt: skip
     p.add_argument("--goal-interval", type=float, nargs=2, default=DEFAULT_GOAL_INTERVAL, metavar=("LO", "HI"),
                    help="seconds between goal draws, uniform (default 1 4)")  # fmt: skip
+    p.add_argument("--experts", default="shipped", metavar="SET",
+                   help="the experts' residuals: shipped (default; docs/experts.md) or 2026-12-15 (the experts "
+                   "whose collection trained the default policy, docs/policy.md)")  # fmt: skip
     p.add_argument("--residual", action="append", default=None, metavar="SKILL=NPZ",
                    help="roll SKILL's expert out with this residual file in place of the shipped one (e.g. one "
                    "that train-experts --residual-dir wrote); repeat for several skills")  # fmt: skip
@@ -466,7 +487,7 @@ def run_cli(args: argparse.Namespace) -> int:
                          workers=args.workers, num_envs=args.num_envs, episode_steps=args.episode_steps,
                          goal_interval=args.goal_interval, seed=args.seed, repo_id=args.repo_id,
                          push_to_hub=args.push_to_hub, robot=args.robot, residuals=parse_residuals(args.residual),
-                         progress=not args.quiet)  # fmt: skip
+                         expert_set=args.experts, progress=not args.quiet)  # fmt: skip
     except (CollectionInterrupted, KeyboardInterrupt) as e:
         why = str(e) or "interrupted; the committed episodes are kept: rerun the same command to resume"
         print(f"diffuseloco collect: {why}", file=sys.stderr)

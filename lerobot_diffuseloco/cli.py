@@ -399,7 +399,10 @@ def build_parser() -> argparse.ArgumentParser:
         "eval",
         help="the evaluation protocol: stability, tracking error, smoothness and gait per task (docs/evaluation.md)",
     )
-    ev.add_argument("--policy", required=True, help=f"policy spec: {', '.join(POLICY_SPECS)}")
+    ev.add_argument("--policy", required=True,
+                    help=f"policy spec: {', '.join(POLICY_SPECS)}, a checkpoint folder or an .onnx file; "
+                    "expert:<skill>@SET or expert:mix@SET for another expert set (e.g. expert:mix@2026-12-15, "
+                    "the default policy's dataset's experts)")  # fmt: skip
     ev.add_argument("--env", default=DEFAULT_ENV, help=f"env id (default {DEFAULT_ENV})")
     ev.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                     help=f"tasks to run (default all): {' '.join(TASKS)}")  # fmt: skip

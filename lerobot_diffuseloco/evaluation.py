@@ -33,6 +33,7 @@ imports it when it is built.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import multiprocessing
@@ -43,6 +44,7 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import gymnasium as gym
@@ -169,7 +171,8 @@ def _override_text(value: Any) -> str:
 def parse_policy_spec(spec: str) -> tuple[str, str]:
     """Split and validate a policy spec without building the policy.
 
-    Returns ``("stand", "")``, ``("expert", skill)``, ``("expert", "mix")``, ``("gait", skill)``
+    Returns ``("stand", "")``, ``("expert", skill)``, ``("expert", "mix")`` (either with
+    ``"@SET"`` appended when the spec names an expert set), ``("gait", skill)``
     (the expert's gait generator without its residual), ``("checkpoint", folder)``
     (``default``: the shipped checkpoint) or ``("onnx", file)``.
     Raises ValueError, listing the valid specs, for anything else.
@@ -179,13 +182,18 @@ def parse_policy_spec(spec: str) -> tuple[str, str]:
     if spec == "stand":
         return "stand", ""
     if spec.startswith("expert:"):
-        skill = spec.removeprefix("expert:")
+        skill, at, expert_set = spec.removeprefix("expert:").partition("@")
         if skill != "mix" and skill not in SKILLS:
             raise ValueError(
                 f"unknown expert {skill!r} in policy spec {spec!r}; valid skills: {list(SKILLS)} "
                 f"(specs: {', '.join(f'expert:{s}' for s in SKILLS)}, expert:mix)"
             )
-        return "expert", skill
+        if at:
+            sets = list(_import_experts().EXPERT_SETS)
+            if expert_set not in sets:
+                raise ValueError(f"unknown expert set {expert_set!r} in policy spec {spec!r}; valid sets: {sets} "
+                                 f"(e.g. expert:{skill}@{sets[-1]})")  # fmt: skip
+        return "expert", skill + at + expert_set
     if spec.startswith("gait:"):
         skill = spec.removeprefix("gait:")
         if skill not in SKILLS:
@@ -305,21 +313,24 @@ class MixturePolicy(LocomotionPolicy):
         return actions
 
 
-def _import_make_expert() -> Callable[..., LocomotionPolicy]:
+def _import_experts() -> ModuleType:
     try:
-        from gym_legged.go1.experts import make_expert
+        import gym_legged.go1.experts as experts
     except ModuleNotFoundError as e:
         if e.name != "gym_legged.go1.experts":
             raise
         raise ValueError(
             "the source experts (gym_legged.go1.experts) are not installed in this checkout; available spec: 'stand'"
         ) from e
-    return make_expert
+    return experts
 
 
 def make_policy(spec: str, env_id: str = DEFAULT_ENV) -> LocomotionPolicy:
     """Build the policy a spec names: ``default``, ``stand``, ``expert:<skill>``, ``expert:mix``,
-    ``gait:<skill>``, a checkpoint folder or an exported ``.onnx`` file.
+    ``gait:<skill>``, a checkpoint folder or an exported ``.onnx`` file. ``expert:<skill>@SET``
+    and ``expert:mix@SET`` take the residuals of a named expert set
+    (:data:`gym_legged.go1.experts.EXPERT_SETS`, e.g. ``expert:mix@2026-12-15``, the experts
+    of the default policy's dataset) instead of the shipped ones.
 
     ``expert:*`` and ``gait:*`` import :mod:`gym_legged.go1.experts` only after the spec is
     validated.
@@ -339,10 +350,13 @@ def make_policy(spec: str, env_id: str = DEFAULT_ENV) -> LocomotionPolicy:
         return RuntimePolicy(OnnxRuntimeBackend(arg, threads=1), name=f"onnx:{arg}")
     if env_id not in _EXPERT_ENVS:
         raise ValueError(f"source experts exist for {list(_EXPERT_ENVS)} only, not {env_id!r}")
-    make_expert = _import_make_expert()
-    if arg == "mix":
-        return MixturePolicy(make_expert)
-    return make_expert(arg, residual=kind == "expert")
+    skill, _, expert_set = arg.partition("@")
+    make_expert = functools.partial(_import_experts().make_expert, expert_set=expert_set or "shipped")
+    if skill == "mix":
+        policy = MixturePolicy(make_expert)
+        policy.name = f"expert:{arg}"
+        return policy
+    return make_expert(skill, residual=kind == "expert")
 
 
 # ------------------------------------------------------------------ trials

@@ -21,7 +21,7 @@ import pytest
 
 import datasets_scripts.rollout as rollout
 from datasets_scripts import lerobot_io
-from datasets_scripts.collect import CollectionInterrupted, collect
+from datasets_scripts.collect import CollectionInterrupted, collect, command_line, make_plan
 from datasets_scripts.staging import ACTION, DYNAMICS, GOAL, STATE, CollectPlan, Staging
 from gym_legged.go1.constants import JOINT_NAMES
 from gym_legged.go1.randomize import EpisodeDynamics
@@ -419,3 +419,34 @@ def test_residual_override_is_rolled_out_and_recorded(tmp_path, capsys):
         err = capsys.readouterr().err
         assert message in err and err.startswith("diffuseloco collect: error:"), err
     assert not fresh.exists()
+
+
+def test_expert_set_is_rolled_out_and_named_in_the_command(tmp_path, capsys):
+    """``--experts 2026-12-15``: that set's residuals make the episodes, the dataset records
+    their files, its command names the set, and an unknown set is refused."""
+    from gym_legged.go1.experts import expert_set_files
+    from gym_legged.go1.residual import load_residual, residual_path
+
+    files = expert_set_files("2026-12-15", ["trot"])
+    tiny = {"steps": 20, "skills": ["trot"], "workers": 1, "num_envs": 1, "episode_steps": 20, "seed": 3,
+            "progress": False}  # fmt: skip
+    collect(tmp_path / "ds", **tiny, expert_set="2026-12-15")
+    info = json.loads((tmp_path / "ds" / "meta" / "info.json").read_text())["diffuseloco"]
+    assert info["experts"]["trot"]["residual"]["sha256"] == load_residual(files["trot"]).digest
+    assert info["plan"]["residuals"] == {"trot": str(files["trot"].resolve())}
+    assert "--experts 2026-12-15" in info["command"] and "--residual" not in info["command"]
+    # The same command finds it finished; the shipped experts' settings do not.
+    assert collect(tmp_path / "ds", **tiny, expert_set="2026-12-15")["status"] == "already complete"
+    with pytest.raises(ValueError, match=r"other settings \(residuals: "):
+        collect(tmp_path / "ds", **tiny)
+    # A --residual on top of the set is written out file by file.
+    plan = make_plan(20, ["trot", "pace"], True, 1, 20, (1, 4), 0, "go1", {"pace": residual_path("pace")}, "2026-12-15")
+    assert dict(plan.residuals) == {"trot": str(files["trot"].resolve()), "pace": str(residual_path("pace").resolve())}
+    line = command_line(tmp_path / "x", plan, "local/go1")
+    assert "--experts" not in line and f"--residual trot={files['trot'].resolve()}" in line
+    capsys.readouterr()
+    assert main(["collect", "--out", str(tmp_path / "fresh"), "--experts", "2026-12-16", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("diffuseloco collect: error:")
+    assert "--experts '2026-12-16': unknown expert set; valid sets: ['shipped', '2026-12-15']" in err
+    assert not (tmp_path / "fresh").exists()

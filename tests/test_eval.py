@@ -351,3 +351,30 @@ def test_gait_specs_run_the_bare_gait_generator():
     assert bare["ev_mean"] != full["ev_mean"]  # the residual is off
     with pytest.raises(ValueError, match="source experts exist for"):
         make_policy("gait:trot", "Cassie-v0")
+
+
+def test_expert_set_specs_run_that_sets_residuals():
+    """``expert:<skill>@SET`` / ``expert:mix@SET``: the named set's residuals drive the robots,
+    in every worker, and the result says which set ran."""
+    import hashlib
+
+    from gym_legged.go1.experts import expert_set_files
+
+    files = expert_set_files("2026-12-15")
+    assert parse_policy_spec("expert:mix@2026-12-15") == ("expert", "mix@2026-12-15")
+    trot = make_policy("expert:trot@2026-12-15", "Go1Locomotion-v0")
+    assert trot.residual.digest == hashlib.sha256(files["trot"].read_bytes()).hexdigest()
+    assert trot.residual.digest != make_policy("expert:trot").residual.digest  # not the shipped one
+    mix = make_policy("expert:mix@2026-12-15", "Go1Locomotion-v0")
+    assert mix.name == "expert:mix@2026-12-15"
+    run_trials(mix, "forward_0.5", 8, seed=0, settle_steps=5, measure_steps=5)
+    assert set(mix.experts) == {"trot", "pace"}
+    for skill, expert in mix.experts.items():
+        assert expert.residual.digest == hashlib.sha256(files[skill].read_bytes()).hexdigest()
+    # Two workers rebuild it from the spec: every set expert stays up on its task.
+    r = evaluate("expert:mix@2026-12-15", tasks=["forward_0.5", "turn_left", "turn_right"], trials=4, workers=2,
+                 **FAST)  # fmt: skip
+    assert r["policy"] == "expert:mix@2026-12-15"
+    assert {t: v["stability"] for t, v in r["tasks"].items()} == dict.fromkeys(r["tasks"], 100.0)
+    with pytest.raises(ValueError, match=r"unknown expert set 'bogus' in policy spec 'expert:trot@bogus'; valid sets"):
+        parse_policy_spec("expert:trot@bogus")

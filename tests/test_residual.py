@@ -393,3 +393,28 @@ def test_warm_start_copies_the_actor_holds_it_through_the_critic_warmup_and_reco
         train("turn_left", tmp_path / "w8", out_dir=out, steps=128, num_envs=4, threads=1,
               init_from=tmp_path / "o7" / "turn_left.npz", history=2)  # fmt: skip
     assert not (tmp_path / "w8").exists()  # refused before anything is written
+
+
+def test_the_2026_12_15_expert_set_is_the_default_policys_data_experts():
+    """``expert_set="2026-12-15"``: the four residuals whose collection trained the shipped
+    default policy (its model card names them), each on the gait it records."""
+    import hashlib
+
+    from gym_legged.go1.experts import EXPERT_SETS, expert_set_files, gait_params
+    from lerobot_diffuseloco.default_policy import DEFAULT_CHECKPOINT
+
+    card = (DEFAULT_CHECKPOINT / "README.md").read_text()
+    files = expert_set_files("2026-12-15")
+    assert list(files) == list(SKILLS) and list(EXPERT_SETS) == ["shipped", "2026-12-15"]
+    for skill, path in files.items():
+        expert = make_expert(skill, expert_set="2026-12-15")
+        assert expert.residual.digest == hashlib.sha256(path.read_bytes()).hexdigest()
+        assert f"{skill} {expert.residual.digest[:8]}…" in card
+        assert expert.params == gait_params(skill, expert.residual.meta["gait_params"], "", "")
+    # The turns of that day ran on a slower clock than today's; the set keeps it.
+    assert make_expert("turn_left", expert_set="2026-12-15").params.period > make_expert("turn_left").params.period
+    assert make_expert("trot", expert_set="shipped").residual.digest == make_expert("trot").residual.digest
+    with pytest.raises(ValueError, match=r"unknown expert set 'x'; valid sets: \['shipped', '2026-12-15'\]"):
+        make_expert("trot", expert_set="x")
+    with pytest.raises(ValueError, match="has none: drop the set"):
+        make_expert("trot", residual=False, expert_set="2026-12-15")

@@ -33,7 +33,7 @@ from gym_legged.go1 import kinematics as kin
 from gym_legged.go1.skills import SKILLS, check_skill
 from gym_legged.policy import LocomotionPolicy
 
-__all__ = ["GAITS", "GaitExpert", "GaitParams", "SKILLS", "make_expert"]
+__all__ = ["EXPERT_SETS", "GAITS", "GaitExpert", "GaitParams", "SKILLS", "expert_set_files", "make_expert"]
 
 
 @dataclass(frozen=True)
@@ -247,6 +247,17 @@ TRAINED_PARAMS = Path(__file__).with_name("expert_params.json")
 #: The trained residuals that ship with the package, one ``<skill>.npz`` each (written by
 #: ``diffuseloco train-experts``; see :mod:`gym_legged.go1.residual`).
 RESIDUAL_DIR = Path(__file__).with_name("residuals")
+#: Named sets of shipped residuals, a folder of ``<skill>.npz`` each: ``shipped``, the experts of
+#: ``docs/experts.md`` (:data:`RESIDUAL_DIR`); ``2026-12-15``, the four residuals of that day,
+#: whose collection trained the shipped default policy (``docs/policy.md``).
+EXPERT_SETS = {"shipped": RESIDUAL_DIR, "2026-12-15": RESIDUAL_DIR / "2026-12-15"}
+
+
+def expert_set_files(name: str, skills: tuple[str, ...] | list[str] = SKILLS) -> dict[str, Path]:
+    """The residual file of each of ``skills`` in the expert set ``name``; ValueError listing the sets."""
+    if name not in EXPERT_SETS:
+        raise ValueError(f"unknown expert set {name!r}; valid sets: {list(EXPERT_SETS)}")
+    return {check_skill(s): EXPERT_SETS[name] / f"{s}.npz" for s in skills}
 
 
 def trained_params(skill: str, path: Path = TRAINED_PARAMS) -> GaitParams:
@@ -274,7 +285,8 @@ def gait_params(skill: str, given: dict, source: str, fix: str) -> GaitParams:
     return dataclasses.replace(GAITS[SKILL_GAIT[check_skill(skill)]], **given)
 
 
-def make_expert(skill: str, residual: bool = True, residual_file: str | Path | None = None) -> LocomotionPolicy:
+def make_expert(skill: str, residual: bool = True, residual_file: str | Path | None = None,
+                expert_set: str = "shipped") -> LocomotionPolicy:  # fmt: skip
     """The shipped expert for ``skill`` (one of :data:`SKILLS`).
 
     The gait expert with its trained parameters, plus its trained RL residual when one
@@ -284,11 +296,18 @@ def make_expert(skill: str, residual: bool = True, residual_file: str | Path | N
     residual shipped before, from git), on the gait parameters it records it was trained on
     (its ``meta["gait_params"]``; the shipped ones where it records none); ValueError if it
     is missing, unreadable, trained for another skill, or records parameters this version's
-    gait does not have.
+    gait does not have. ``expert_set`` (a name of :data:`EXPERT_SETS`) takes the residual
+    from that set, on the gait parameters it records, when no ``residual_file`` is given.
     """
     from gym_legged.go1.residual import ResidualExpert, load_residual, residual_path
 
     check_skill(skill)
+    set_file = expert_set_files(expert_set, [skill])[skill]  # validates the name
+    if expert_set != "shipped":
+        if not residual:
+            raise ValueError(f"expert set {expert_set!r} is a set of residuals; the bare gait generator "
+                             "(residual=False, gait:<skill>) has none: drop the set")  # fmt: skip
+        residual_file = set_file if residual_file is None else residual_file
     if residual_file is None:
         gait = GaitExpert(skill, trained_params(skill))
         path = residual_path(skill)
