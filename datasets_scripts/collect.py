@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Any
 
 from datasets_scripts.staging import RETIRED, STAGE, STAGING_VERSION, CollectPlan, Manifest, Staging
-from gym_legged.go1.experts import EXPERT_SETS, expert_set_files
 from gym_legged.go1.skills import SKILLS
 
 ROBOTS = ("go1",)
@@ -81,11 +80,11 @@ def make_plan(steps: int, skills: Sequence[str] | None, randomization: bool, wor
         raise ValueError(f"--goal-interval must satisfy 0.02 <= LO <= HI (seconds), got {lo:g} {hi:g}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"--seed must be a non-negative integer, got {seed!r}")
+    from gym_legged.go1.experts import EXPERT_SETS
+
     if expert_set not in EXPERT_SETS:
         raise ValueError(f"--experts {expert_set!r}: unknown expert set; valid sets: {list(EXPERT_SETS)}")
-    files = {}
-    if expert_set != "shipped":
-        files = {s: str(p.resolve()) for s, p in expert_set_files(expert_set, skills).items()}
+    files = {} if expert_set == "shipped" else set_residuals(expert_set, skills)
     for skill, path in (residuals or {}).items():
         if skill not in skills:
             raise ValueError(f"--residual {skill}=... names a skill this collection does not roll out; "
@@ -98,6 +97,13 @@ def make_plan(steps: int, skills: Sequence[str] | None, randomization: bool, wor
     return CollectPlan(steps=steps, skills=tuple(skills), randomization="dataset" if randomization else "friction_only",
                        episode_steps=episode_steps, goal_interval=(lo, hi), seed=seed,
                        shards=min(workers, steps), robot=robot, residuals=tuple(sorted(files.items())))  # fmt: skip
+
+
+def set_residuals(name: str, skills: Sequence[str]) -> dict[str, str]:
+    """The expert set ``name``'s residual file of each of ``skills``, absolute, as a plan records them."""
+    from gym_legged.go1.experts import expert_set_files
+
+    return {s: str(p.resolve()) for s, p in expert_set_files(name, skills).items()}
 
 
 def parse_residuals(values: Sequence[str] | None) -> dict[str, str]:
@@ -166,12 +172,14 @@ def command_line(out: Path, plan: CollectPlan, repo_id: str) -> str:
             "--repo-id", repo_id]  # fmt: skip
     if plan.randomization == "friction_only":
         args.append("--no-randomization")
+    from gym_legged.go1.experts import EXPERT_SETS
+
     residuals = dict(plan.residuals)
-    for name in EXPERT_SETS:  # a whole set, as the flag that names it
-        in_set = {s: str(p.resolve()) for s, p in expert_set_files(name, plan.skills).items()}
-        if name != "shipped" and residuals == in_set:
+    for name in EXPERT_SETS:
+        if name != "shipped" and residuals == set_residuals(name, plan.skills):  # a whole set, as its flag
             args += ["--experts", name]
             residuals = {}
+            break
     for skill, path in residuals.items():
         args += ["--residual", f"{skill}={path}"]
     return shlex.join(args)

@@ -302,8 +302,8 @@ def make_expert(skill: str, residual: bool = True, residual_file: str | Path | N
     from gym_legged.go1.residual import ResidualExpert, load_residual, residual_path
 
     check_skill(skill)
-    set_file = expert_set_files(expert_set, [skill])[skill]  # validates the name
     if expert_set != "shipped":
+        set_file = expert_set_files(expert_set, [skill])[skill]  # ValueError for an unknown set
         if not residual:
             raise ValueError(f"expert set {expert_set!r} is a set of residuals; the bare gait generator "
                              "(residual=False, gait:<skill>) has none: drop the set")  # fmt: skip
