@@ -413,7 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", default=None, metavar="OUT", help="write the results as JSON to this file")
     ev.add_argument("--override", nargs="+", default=None, metavar="KEY=VALUE",
                     help="change part of the condition's randomization, for ablations (recorded in the JSON): "
-                    "sensor_noise_scale=0 (exact sensors), push_velocity=0 (no pushes), friction_range=0.5,1.0, "
+                    "sensor_noise_scale=0 (exact sensors), ang_vel_noise_scale=0 (an exact gyro only; also gravity_, "
+                    "joint_pos_, joint_vel_noise_scale), push_velocity=0 (no pushes), friction_range=0.5,1.0, "
                     "... (the fields of gym_legged.go1.randomize.DomainRandomization)")  # fmt: skip
     ev.set_defaults(func=_eval)
 

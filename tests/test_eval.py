@@ -253,6 +253,21 @@ def test_overrides_replace_parts_of_the_condition_and_are_recorded(stand_result)
     assert "stand [nominal, kp_factor_range=0.5,0.5, 3 trials]" in format_table(soft)
 
 
+def test_per_sensor_noise_overrides():
+    # Each sensor's noise can be switched off alone; all four off is the exact sensors of
+    # sensor_noise_scale=0, to the digit (the shifted condition's other parts unchanged).
+    run = {"tasks": ["turn_right"], "trials": 2, "condition": "shifted", "settle_s": 1.0, "measure_s": 1.0,
+           "progress": False}  # fmt: skip
+    sensors = ("ang_vel", "gravity", "joint_pos", "joint_vel")
+    noisy = evaluate("expert:turn_right", **run)["tasks"]
+    exact = evaluate("expert:turn_right", overrides={"sensor_noise_scale": 0}, **run)["tasks"]
+    none = evaluate("expert:turn_right", overrides={f"{k}_noise_scale": 0 for k in sensors}, **run)
+    gyro = evaluate("expert:turn_right", overrides={"ang_vel_noise_scale": 0}, **run)
+    assert none["tasks"] == exact
+    assert gyro["tasks"] != noisy and gyro["tasks"] != exact
+    assert gyro["overrides"] == {"ang_vel_noise_scale": 0.0}
+
+
 def test_bad_overrides_name_the_problem():
     with pytest.raises(ValueError, match=r"override\(s\) \['noise'\]; valid keys: .*friction_range"):
         evaluate("stand", overrides={"noise": 0})
@@ -260,6 +275,8 @@ def test_bad_overrides_name_the_problem():
         evaluate("stand", overrides={"friction_range": (2.0, 1.0)})
     with pytest.raises(ValueError, match="set push_velocity to 0"):
         evaluate("stand", overrides={"push_interval": None})
+    with pytest.raises(ValueError, match="joint_vel_noise_scale must be a finite number >= 0"):
+        evaluate("stand", overrides={"joint_vel_noise_scale": -0.5})
 
 
 def test_bad_input_names_the_valid_choices(tmp_path):

@@ -190,6 +190,25 @@ def test_sensor_noise_affects_observations_not_measurements():
     np.testing.assert_allclose(i1["base_lin_vel"], i2["base_lin_vel"])
 
 
+def test_per_sensor_noise_scales():
+    # Zero actions: the physics is the same in every env, so the exact env's readings are the truth.
+    exact = make()
+    quiet_gyro = make(sensor_noise_scale=1.0, ang_vel_noise_scale=0.0)
+    loud_joints = make(sensor_noise_scale=1.0, joint_vel_noise_scale=2.0, gravity_noise_scale=0.0)
+    envs = (exact, quiet_gyro, loud_joints)
+    obs = [e.reset(seed=0)[0]["robot_io"] for e in envs]
+    worst = np.zeros((3, 42))
+    for _ in range(50):
+        obs = [e.step(ZERO)[0]["robot_io"] for e in envs]
+        worst = np.maximum(worst, np.abs(np.array(obs) - obs[0]))
+    np.testing.assert_array_equal(worst[1, 0:3], 0.0)  # the gyro exact ...
+    assert worst[1, 6:18].max() > 0.005 and 1.0 < worst[1, 18:30].max() <= 1.5 + 1e-5  # ... the rest as before
+    np.testing.assert_array_equal(worst[2, 3:6], 0.0)  # gravity exact
+    assert 1.5 + 1e-5 < worst[2, 18:30].max() <= 3.0 + 1e-5  # twice the joint velocities' +-1.5 rad/s
+    with pytest.raises(ValueError, match="ang_vel_noise_scale must be a finite number >= 0"):
+        make(ang_vel_noise_scale=-1.0)
+
+
 def test_reward_terms_add_up_to_the_reward():
     env = make(randomization="dataset", reward_scales={"orientation": -1.0, "termination": -5.0})
     env.reset(seed=0)

@@ -136,7 +136,8 @@ class Go1LocomotionEnv(MujocoEnv):
     | 2 | commanded yaw rate ``wz`` | rad/s |
 
     Names of every entry: ``gym_legged.go1.task.ROBOT_IO_NAMES`` and ``GOAL_NAMES``.
-    Sensor noise (``sensor_noise_scale``) applies to entries 0-29 of robot_io.
+    Sensor noise (``sensor_noise_scale``, and per sensor ``*_noise_scale``) applies to entries
+    0-29 of robot_io.
 
     ## Rewards
     A sum of named terms, each ``scale * term * 0.02`` (legged_gym's scales and form):
@@ -197,6 +198,7 @@ class Go1LocomotionEnv(MujocoEnv):
     | ``joint_damping_range`` | preset | joint viscous damping (N m s/rad) |
     | ``action_latency_range`` | preset | action delay (s), at most 0.02 |
     | ``sensor_noise_scale`` | preset | multiplier on the noise of robot_io entries 0-29 |
+    | ``ang_vel_noise_scale``, ``gravity_noise_scale``, ``joint_pos_noise_scale``, ``joint_vel_noise_scale`` | 1.0 | a further factor on one sensor's noise (robot_io 0-2, 3-5, 6-17, 18-29): 0 makes that sensor exact |
     | ``push_interval`` | preset | seconds between pushes, or None |
     | ``push_velocity`` | preset | largest planar velocity kick of a push (m/s) |
     | ``reward_scales`` | None | ``{term: scale}`` overriding the defaults above |

@@ -49,6 +49,11 @@ class DomainRandomization:
         action_latency_range: delay (s) between the policy's action and its arrival at
             the motors, rounded to physics steps (0.002 s); at most one control period.
         sensor_noise_scale: multiplier on :data:`SENSOR_NOISE` (0 = exact readings).
+        ang_vel_noise_scale, gravity_noise_scale, joint_pos_noise_scale,
+        joint_vel_noise_scale: a further factor on one channel's noise (the gyro,
+            projected gravity, joint angles, joint velocities; 1 in every preset), so
+            that one sensor can be made exact (0) or noisier while the others keep
+            ``sensor_noise_scale``'s.
         push_interval: seconds between pushes (``None`` = no pushes).
         push_velocity: a push adds a planar base velocity drawn uniformly in
             ``[-push_velocity, push_velocity]`` along x and y (m/s).
@@ -64,6 +69,10 @@ class DomainRandomization:
     joint_damping_range: Range = (c.JOINT_DAMPING, c.JOINT_DAMPING)
     action_latency_range: Range = (0.0, 0.0)
     sensor_noise_scale: float = 0.0
+    ang_vel_noise_scale: float = 1.0
+    gravity_noise_scale: float = 1.0
+    joint_pos_noise_scale: float = 1.0
+    joint_vel_noise_scale: float = 1.0
     push_interval: float | None = None
     push_velocity: float = 0.0
     _positive: tuple[str, ...] = field(
@@ -91,7 +100,7 @@ class DomainRandomization:
                 f"action_latency_range may not exceed one control period ({c.CONTROL_DT} s), "
                 f"got {self.action_latency_range!r}"
             )
-        for name in ("sensor_noise_scale", "push_velocity"):
+        for name in ("sensor_noise_scale", *(f"{k}_noise_scale" for k in SENSOR_NOISE), "push_velocity"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")

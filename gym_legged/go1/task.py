@@ -179,8 +179,8 @@ class Go1Task:
         self._other = {n: (getattr(self, f"_reward_{n}"), active[n]) for n in active if n not in _PENALTY_WIDTH}
         rand = config.randomization
         self.noise = (
-            np.concatenate([np.full(3, SENSOR_NOISE["ang_vel"]), np.full(3, SENSOR_NOISE["gravity"]),
-                            np.full(12, SENSOR_NOISE["joint_pos"]), np.full(12, SENSOR_NOISE["joint_vel"])])
+            np.concatenate([np.full(width, SENSOR_NOISE[k] * getattr(rand, f"{k}_noise_scale"))
+                            for k, width in (("ang_vel", 3), ("gravity", 3), ("joint_pos", 12), ("joint_vel", 12))])
             * rand.sensor_noise_scale
         )  # fmt: skip
         self.noisy = bool(self.noise.any())
