@@ -127,6 +127,24 @@ def _fit_estimator(args: argparse.Namespace) -> int:
     return 0
 
 
+def _distill_expert(args: argparse.Namespace) -> int:
+    from gym_legged.go1.distill import distill
+    from gym_legged.go1.skills import check_skill
+
+    for skill in args.skills:
+        check_skill(skill)
+    teachers = {s: _skill_file("--teacher", args.teacher, s, " (a folder of trained residuals, e.g. "
+                               "gym_legged/go1/residuals/teachers)") for s in args.skills}  # fmt: skip
+    for skill in args.skills:
+        result = distill(skill, Path(args.work_dir), out_dir=Path(args.residual_dir), teacher=teachers[skill],
+                         history=args.history, rounds=args.rounds, num_envs=args.robots,
+                         round_s=args.round_seconds, grad_steps=args.grad_steps, seed=args.seed,
+                         residual_scale=args.residual_scale,
+                         threads=args.threads, device=args.device)  # fmt: skip
+        print(f"{skill}: {result['rounds']} rounds, {result['seconds_this_run']:.0f} s this run -> {result['out']}")
+    return 0
+
+
 def _ensemble_residuals(args: argparse.Namespace) -> int:
     from gym_legged.go1.residual import ResidualEnsemble, ResidualMLP, residual_path
 
@@ -380,6 +398,34 @@ def build_parser() -> argparse.ArgumentParser:
     fe.add_argument("--window", type=int, default=WINDOW, help=f"control steps of readings it sees (default {WINDOW})")
     fe.add_argument("--seed", type=int, default=1000, help="seed of the first rollout (default 1000)")
     fe.set_defaults(func=_fit_estimator)
+
+    from gym_legged.go1.distill import HISTORY as DISTILL_HISTORY
+    from gym_legged.go1.distill import ROUNDS
+
+    di = sub.add_parser(
+        "distill-expert",
+        help="distill a residual expert fed exact sensors (the teacher) into one with a sensor history that runs "
+        "on the noisy ones (DAgger; docs/experts.md); resumable",
+    )
+    di.add_argument("--skills", nargs="+", required=True, metavar="SKILL", help=f"of: {' '.join(SKILLS)}")
+    di.add_argument("--teacher", default=None, metavar="DIR", help="the teachers' residuals, DIR/<skill>.npz "
+                    "(default: the shipped teachers, gym_legged/go1/residuals/teachers)")  # fmt: skip
+    di.add_argument("--history", type=int, default=DISTILL_HISTORY,
+                    help=f"control steps of sensor readings the student sees (default {DISTILL_HISTORY})")  # fmt: skip
+    di.add_argument("--rounds", type=int, default=ROUNDS, help=f"DAgger rounds (default {ROUNDS}); more extend a "
+                    "finished run")  # fmt: skip
+    di.add_argument("--robots", type=int, default=128, help="robots per round (default 128)")
+    di.add_argument("--round-seconds", type=float, default=10.0, help="simulated seconds per round (default 10)")
+    di.add_argument("--grad-steps", type=int, default=400, help="Adam steps after each round (default 400)")
+    di.add_argument("--residual-scale", type=float, default=None, help="the student's range in action units "
+                    "(default: the teacher's)")  # fmt: skip
+    di.add_argument("--seed", type=int, default=0)
+    di.add_argument("--threads", type=int, default=None, help="physics and torch threads (default: all cores)")
+    di.add_argument("--device", default="cpu", help="torch device of the student's updates (cpu, cuda)")
+    di.add_argument("--work-dir", default="outputs/distill", help="rounds and checkpoints (a rerun resumes)")
+    di.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="where the students go (default: the "
+                    "shipped folder)")  # fmt: skip
+    di.set_defaults(func=_distill_expert)
 
     en = sub.add_parser(
         "ensemble-residuals",

@@ -3,6 +3,7 @@ import json
 import numpy as np
 import pytest
 
+from gym_legged.go1.distill import TEACHER_DIR
 from gym_legged.go1.experts import RESIDUAL_DIR
 from gym_legged.go1.recipes import load_recipes, options, recipe_steps, reproduce, run_steps
 from gym_legged.go1.residual import ResidualEnsemble, ResidualMLP, load_residual
@@ -13,6 +14,14 @@ from gym_legged.go1.skills import SKILLS
 def test_each_shipped_recipe_is_the_chain_its_shipped_residual_records(skill):
     recipe = load_recipes()[skill]
     shipped = load_residual(RESIDUAL_DIR / f"{skill}.npz")
+    if "distill" in recipe:  # the chain made the teacher; the shipped file is its student
+        teacher = load_residual(TEACHER_DIR / f"{skill}.npz")
+        assert shipped.meta["distilled_from"]["sha256"] == teacher.digest
+        for key, value in recipe["distill"].items():
+            if value is not None:  # None: the teacher's (residual_scale)
+                assert shipped.meta.get(key, value) == value, (key, shipped.meta.get(key), value)
+        assert shipped.meta["rounds"] == recipe["distill"]["rounds"]
+        shipped = teacher
     members = shipped.members if isinstance(shipped, ResidualEnsemble) else [shipped]
     assert len(members) == len(recipe["ship"])
     total = {}  # env steps from scratch to the end of each run
@@ -102,6 +111,30 @@ def test_bad_recipes_are_refused_with_the_skill_the_run_and_the_problem(tmp_path
     path = tmp_path / "r.json"
     path.write_text(json.dumps({"turn_left": entry}))
     with pytest.raises(ValueError, match=message):
+        load_recipes(path)
+
+
+def test_a_distill_entry_ships_the_student_of_the_chain(tmp_path):
+    distill = {"history": 2, "rounds": 1, "num_envs": 2, "round_s": 0.1, "grad_steps": 2, "batch_size": 16,
+               "hidden": 8, "note": "tiny"}  # fmt: skip
+    path = tmp_path / "recipes.json"
+    path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128], "num_envs": 4}], "ship": ["a"],
+                                              "distill": distill}}))  # fmt: skip
+    recipes = load_recipes(path)
+    assert recipes["turn_left"]["distill"]["lr"] == 1e-3 and "note" not in recipes["turn_left"]["distill"]
+    first = reproduce("turn_left", tmp_path / "w", tmp_path / "o", recipes=recipes, threads=1)
+    teacher = load_residual(tmp_path / "o" / "teachers" / "turn_left.npz")
+    student = load_residual(tmp_path / "o" / "turn_left.npz")
+    assert first["out"] == str(tmp_path / "o" / "turn_left.npz") and first["identical"] is None
+    assert teacher.meta["steps"] == 128 and "distilled_from" not in teacher.meta
+    assert student.meta["distilled_from"]["sha256"] == teacher.digest and student.meta["history"] == 2
+    # again in the same folders: nothing trains, and both files are the same bits
+    again = reproduce("turn_left", tmp_path / "w", tmp_path / "o2", recipes=recipes, threads=1,
+                      compare_with=tmp_path / "o" / "turn_left.npz")  # fmt: skip
+    assert again["identical"] == {"a": True, "distill": True}
+    path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128]}], "ship": ["a"],
+                                              "distill": {"epochs": 3}}}))  # fmt: skip
+    with pytest.raises(ValueError, match=r"turn_left distill: unknown key\(s\) \['epochs'\]; valid: \['batch_size'"):
         load_recipes(path)
 
 

@@ -20,6 +20,11 @@ recipes, and for some skills an ensemble of several such runs. ``expert_recipes.
   residual) or several (a :class:`~gym_legged.go1.residual.ResidualEnsemble` of them, in
   this order).
 
+A skill's entry may also hold ``"distill": {<option>: value, "note": str}``: the shipped
+runs then make the **teacher** (``RESIDUAL_DIR/teachers/<skill>.npz``), and the shipped file
+is the student distilled from it (:func:`~gym_legged.go1.distill.distill`, its options
+:data:`DISTILL_OPTIONS`, each with distill()'s default when absent).
+
 ``diffuseloco train-experts --reproduce`` runs them (:func:`reproduce`): every run in its
 own folder, ``WORK/<skill>/<name>/``, resumable like any training run (a finished run only
 re-exports its residual), then joins the shipped runs into ``RESIDUAL_DIR/<skill>.npz`` and
@@ -49,7 +54,17 @@ from gym_legged.go1.residual import (
 )
 from gym_legged.go1.skills import SKILLS, check_skill
 
-__all__ = ["OPTION_NAMES", "SHIPPED_RECIPES", "load_recipes", "options", "recipe_steps", "reproduce", "run_steps"]
+__all__ = [
+    "DISTILL_OPTIONS",
+    "OPTION_NAMES",
+    "SHIPPED_RECIPES",
+    "distill_options",
+    "load_recipes",
+    "options",
+    "recipe_steps",
+    "reproduce",
+    "run_steps",
+]
 
 #: The shipped chains of runs, one entry per skill.
 SHIPPED_RECIPES = Path(__file__).with_name("expert_recipes.json")
@@ -59,6 +74,9 @@ SHIPPED_RECIPES = Path(__file__).with_name("expert_recipes.json")
 OPTION_NAMES = ("seed", "num_envs", "randomization", "push_interval", "residual_scale", "gamma", "tracking_weight",
                 "contact_weight", "history")  # fmt: skip
 _KEYS = {"name", "stages", "init_from", "note", *OPTION_NAMES}
+#: A skill's ``distill`` entry: the keywords of :func:`~gym_legged.go1.distill.distill` it may set.
+DISTILL_OPTIONS = ("history", "rounds", "num_envs", "round_s", "grad_steps", "batch_size", "hidden", "lr", "seed",
+                   "randomization", "push_interval", "residual_scale")  # fmt: skip
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_.-]*$")
 
 
@@ -68,6 +86,14 @@ def options() -> dict[str, Any]:
 
     params = inspect.signature(train).parameters
     return {k: params[k].default for k in OPTION_NAMES}
+
+
+def distill_options() -> dict[str, Any]:
+    """Each ``distill`` option's value when a recipe leaves it out: distill()'s default."""
+    from gym_legged.go1.distill import distill
+
+    params = inspect.signature(distill).parameters
+    return {k: params[k].default for k in DISTILL_OPTIONS}
 
 
 def _fail(source: str, where: str, problem: str) -> None:
@@ -95,8 +121,8 @@ def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
             continue
         if skill not in SKILLS:
             _fail(source, repr(skill), f"unknown skill; valid: {list(SKILLS)}")
-        if not isinstance(entry, dict) or set(entry) - {"runs", "ship", "note"} or "runs" not in entry:
-            _fail(source, skill, 'must be {"runs": [...], "ship": [...]} (and an optional "note")')
+        if not isinstance(entry, dict) or set(entry) - {"runs", "ship", "note", "distill"} or "runs" not in entry:
+            _fail(source, skill, 'must be {"runs": [...], "ship": [...]} (and an optional "note" and "distill")')
         if not isinstance(entry["runs"], list) or not entry["runs"]:
             _fail(source, f"{skill} runs", f"must be a non-empty list of runs, got {entry['runs']!r}")
         runs: dict[str, dict] = {}
@@ -126,6 +152,14 @@ def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
         if not isinstance(ship, list) or not ship or not all(s in runs for s in ship) or len(set(ship)) < len(ship):
             _fail(source, f"{skill} ship", f"must list one or more distinct runs of {list(runs)}, got {ship!r}")
         out[skill] = {"runs": runs, "ship": list(ship), "note": entry.get("note", "")}
+        if "distill" in entry:
+            d = entry["distill"]
+            if not isinstance(d, dict):
+                _fail(source, f"{skill} distill", f"must be an object of distill() options, got {d!r}")
+            unknown = sorted(set(d) - {*DISTILL_OPTIONS, "note"})
+            if unknown:
+                _fail(source, f"{skill} distill", f"unknown key(s) {unknown}; valid: {sorted(DISTILL_OPTIONS)}")
+            out[skill]["distill"] = {**distill_options(), **{k: v for k, v in d.items() if k != "note"}}
     return out
 
 
@@ -178,6 +212,12 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
     weights and normalizer are bit for bit those of the member it stands for.
     ``train_kwargs`` go to every :func:`~gym_legged.go1.residual_train.train` call (tests
     use ``checkpoint_every``).
+
+    A recipe with a ``distill`` entry writes the shipped runs' residual to
+    ``out_dir/teachers/<skill>.npz`` (compared with the ``teachers`` file beside
+    ``compare_with``), then distills it in ``work_dir/<skill>/distill/`` into
+    ``out_dir/<skill>.npz`` (compared with ``compare_with``); the report's ``identical``
+    then has a ``"distill"`` entry for the student.
     """
     from gym_legged.go1.residual_train import train
 
@@ -186,9 +226,15 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
     if skill not in recipes:
         raise ValueError(f"no recipe for {skill} (recipes for: {sorted(recipes)})")
     recipe = recipes[skill]
-    before = (
-        _members(load_residual(compare_with)) if compare_with is not None and Path(compare_with).is_file() else None
-    )
+    distilled = recipe.get("distill")
+
+    def read(path):
+        return _members(load_residual(path)) if path is not None and Path(path).is_file() else None
+
+    before = read(compare_with)
+    teacher_before = read(Path(compare_with).parent / "teachers" / Path(compare_with).name) if compare_with else None
+    if distilled is not None:
+        before, student_before = teacher_before, before
     start = time.perf_counter()
     files: dict[str, Path] = {}
     for name, run in recipe["runs"].items():  # refuse a folder holding another recipe's run before any training
@@ -203,7 +249,8 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
                   gamma=run["gamma"], tracking_weight=run["tracking_weight"], contact_weight=run["contact_weight"],
                   history=run["history"], label=f"{skill}/{name}", **train_kwargs)  # fmt: skip
         files[name] = residual_path(skill, folder)
-    out = residual_path(skill, out_dir)
+    final = residual_path(skill, out_dir)
+    out = final if distilled is None else residual_path(skill, Path(out_dir) / "teachers")
     out.parent.mkdir(parents=True, exist_ok=True)
     shipped = [files[n] for n in recipe["ship"]]
     if len(shipped) == 1:
@@ -217,5 +264,15 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
     if before is not None:
         same_count = len(before) == len(made)
         identical = {n: same_count and _same_bits(made[i], before[i]) for i, n in enumerate(recipe["ship"])}
-    return {"skill": skill, "out": str(out), "runs": len(recipe["runs"]), "steps": recipe_steps(recipe),
+    if distilled is not None:
+        from gym_legged.go1.distill import distill
+
+        distill(skill, Path(work_dir) / skill / "distill", out_dir=out_dir, teacher=out, threads=threads,
+                device=device, label=f"{skill}/distill", **distilled)  # fmt: skip
+        if student_before is not None:
+            student = _members(load_residual(final))
+            identical = dict(identical or {}) | {
+                "distill": len(student) == len(student_before) == 1 and _same_bits(student[0], student_before[0])
+            }
+    return {"skill": skill, "out": str(final), "runs": len(recipe["runs"]), "steps": recipe_steps(recipe),
             "seconds": time.perf_counter() - start, "identical": identical}  # fmt: skip

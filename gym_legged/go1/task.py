@@ -270,12 +270,18 @@ class Go1Task:
         }
 
     def observe(self, m: dict[str, np.ndarray], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Robot I/O (N, 42) and goal (N, 3), float32, clipped to the observation bounds."""
-        sensed = m["sensed"]
+        """Robot I/O (N, 42) and goal (N, 3), float32, clipped to the observation bounds.
+
+        Also keeps ``exact_robot_io``: this robot I/O without the sensor noise (what a
+        teacher with exact sensors sees, :mod:`gym_legged.go1.distill`).
+        """
+        exact = np.concatenate([m["sensed"], self.last_action], axis=1)
+        robot_io = exact.copy()
         if self.noisy:
-            sensed = sensed + rng.uniform(-1.0, 1.0, size=sensed.shape) * self.noise
-        robot_io = np.concatenate([sensed, self.last_action], axis=1)
-        robot_io = np.minimum(np.maximum(robot_io, ROBOT_IO_LOW, out=robot_io), ROBOT_IO_HIGH, out=robot_io)
+            robot_io[:, :30] += rng.uniform(-1.0, 1.0, size=(len(exact), 30)) * self.noise
+        for x in (exact, robot_io):
+            np.minimum(np.maximum(x, ROBOT_IO_LOW, out=x), ROBOT_IO_HIGH, out=x)
+        self.exact_robot_io = exact.astype(np.float32)
         return robot_io.astype(np.float32), self.command.astype(np.float32)
 
     def falls(self, s: SimState, m: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -55,6 +55,9 @@ class Go1LocomotionVectorEnv(VectorEnv):
 
     ``reset(options={"command": (N, 3) array})`` sets first commands; ``{"reset_mask":
     (N,) bool}`` resets only those robots (Gymnasium's partial reset).
+
+    ``exact_robot_io`` is the last observation's robot I/O without the sensor noise, the
+    privilege of simulation that a teacher of :mod:`gym_legged.go1.distill` acts on.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -183,6 +186,15 @@ class Go1LocomotionVectorEnv(VectorEnv):
             "reward_terms": terms, "_reward_terms": all_,
         }  # fmt: skip
         return self._observe(m), reward, terminated, truncated, info
+
+    @property
+    def exact_robot_io(self) -> np.ndarray:
+        """(N, 42) float32: the last observation's robot I/O without the sensor noise.
+
+        Simulation's privilege, for training a student on a teacher that sees exact
+        sensors (:mod:`gym_legged.go1.distill`); the observation itself stays noisy.
+        """
+        return self.task.exact_robot_io.copy()
 
     def set_commands(self, commands, mask=None) -> None:
         """Replace the commands of all robots (or of ``mask``), as an (N, 3) array."""

@@ -1,0 +1,156 @@
+"""Teacher-student distillation (gym_legged.go1.distill) and the env's exact readings it needs."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gym_legged  # noqa: F401
+from gym_legged.go1.distill import TEACHER_DIR, distill, windows
+from gym_legged.go1.experts import GaitExpert, trained_params
+from gym_legged.go1.randomize import SENSOR_NOISE
+from gym_legged.go1.residual import (
+    ResidualExpert,
+    SensorHistory,
+    features,
+    input_width,
+    load_residual,
+    residual_input,
+)
+from lerobot_diffuseloco.cli import main
+
+TEACHER = TEACHER_DIR / "turn_right.npz"  # a PPO residual, range 0.3
+TINY = {"num_envs": 4, "round_s": 0.3, "grad_steps": 3, "batch_size": 32, "hidden": 8}
+
+
+def _vec(n=3, **kw):
+    return gym.make_vec("Go1Locomotion-v0", num_envs=n, randomization="shifted", **kw)
+
+
+def test_exact_robot_io_is_the_observation_without_the_noise():
+    env = _vec()
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        exact = env.exact_robot_io
+        assert exact.shape == (3, 42) and exact.dtype == np.float32
+        noise = obs["robot_io"][:, :30] - exact[:, :30]
+        bound = 1.5 * np.repeat(
+            [SENSOR_NOISE[k] for k in ("ang_vel", "gravity", "joint_pos", "joint_vel")], [3, 3, 12, 12]
+        )  # the shifted preset's uniform noise, or less where clipped
+        assert np.all(np.abs(noise) <= bound * 1.0001) and np.all(np.abs(noise).max(0) > 0.05 * bound)
+        np.testing.assert_array_equal(obs["robot_io"][:, 30:], exact[:, 30:])  # the last action is not a sensor
+        obs, *_ = env.step(np.zeros((3, 12), np.float32))
+    quiet = _vec(sensor_noise_scale=0.0)
+    obs, _ = quiet.reset(seed=0)
+    np.testing.assert_array_equal(obs["robot_io"], quiet.exact_robot_io)
+    # the noisy observation is the same draw as before the exact readings were kept
+    twin = _vec()
+    np.testing.assert_array_equal(twin.reset(seed=0)[0]["robot_io"], env.reset(seed=0)[0]["robot_io"])
+
+
+@pytest.mark.parametrize("history", [1, 2, 7])
+def test_windows_rebuild_the_sensor_history_the_expert_sees(history):
+    """The student trains on windows rebuilt from saved features; they must be what it sees when it runs."""
+    env = _vec()
+    obs, _ = env.reset(seed=3)
+    gen, hist = GaitExpert("turn_left", trained_params("turn_left")), SensorHistory(history)
+    gen.reset(3)
+    hist.reset(3)
+    feats, online = [], []
+    for _ in range(12):
+        base = gen.act(obs)
+        feats.append(features(gen, obs, base))
+        online.append(residual_input(gen, hist, obs, base))
+        obs, *_ = env.step(base)
+    feats = np.stack(feats)
+    t, n = np.meshgrid(np.arange(12), np.arange(3), indexing="ij")
+    rebuilt = windows(feats, t.ravel(), n.ravel(), history)
+    assert rebuilt.shape == (36, input_width(history))
+    np.testing.assert_array_equal(rebuilt, np.stack(online).reshape(36, -1))
+
+
+def test_distill_writes_a_student_the_expert_runs_and_resumes(tmp_path):
+    work, out = tmp_path / "w", tmp_path / "r"
+    first = distill("turn_right", work, out, teacher=TEACHER, history=3, rounds=2, **TINY)
+    run = work / "turn_right"
+    assert first["rounds"] == 2 and sorted(p.name for p in run.glob("round_*.npz")) == [
+        "round_000.npz",
+        "round_001.npz",
+    ]
+    with np.load(run / "round_001.npz") as z:  # 15 steps of 4 robots
+        assert z["feats"].shape == (15, 4, 68) and z["labels"].shape == (15, 4, 12) and z["alive"][0].all()
+    with np.load(run / "round_000.npz") as z:  # the teacher drove: generator + scale * label is what it did
+        feats, labels = z["feats"], z["labels"]
+        done = feats[1:, :, 30:42]  # the next step's robot I/O holds the action taken
+        base = feats[:-1, :, 53:65]  # features: robot I/O 42, command 3, clock sin / cos 8, generator action 12
+        free = np.abs(labels[:-1]) < 0.999  # labels clipped at the residual's range say only "at least"
+        assert free.mean() > 0.5
+        np.testing.assert_allclose((base + 0.3 * labels[:-1])[free], done[free], atol=2e-6)
+    student = load_residual(out / "turn_right.npz")
+    teacher = load_residual(TEACHER)
+    assert student.meta["history"] == 3 and student.meta["rounds"] == 2 and student.meta["samples"] > 100
+    assert student.meta["distilled_from"]["sha256"] == teacher.digest
+    assert student.meta["residual_scale"] == teacher.meta["residual_scale"]
+    expert = ResidualExpert("turn_right", student)
+    env = _vec(2)
+    obs, _ = env.reset(seed=1)
+    expert.reset(2)
+    for _ in range(5):
+        a = expert.act(obs)
+        assert a.shape == (2, 12) and np.all(np.abs(a) <= 1.0)
+        obs, *_ = env.step(a)
+
+    more = distill("turn_right", work, out, teacher=TEACHER, history=3, rounds=3, **TINY)
+    assert more["rounds"] == 3 and len(more["falls_per_round"]) == 1  # only the new round ran
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert [e["round"] for e in log] == [0, 1, 2]
+    assert load_residual(out / "turn_right.npz").meta["rounds"] == 3
+
+    with pytest.raises(ValueError, match=r"history: 3 there, 4 now.*new --work-dir"):
+        distill("turn_right", work, out, teacher=TEACHER, history=4, rounds=3, **TINY)
+    (run / "round_001.npz").unlink()
+    with pytest.raises(ValueError, match="round_001.npz is missing"):
+        distill("turn_right", work, out, teacher=TEACHER, history=3, rounds=4, **TINY)
+
+
+def test_distill_is_deterministic(tmp_path):
+    a = distill("turn_right", tmp_path / "a", tmp_path / "ra", teacher=TEACHER, history=2, rounds=2, **TINY)
+    b = distill("turn_right", tmp_path / "b", tmp_path / "rb", teacher=TEACHER, history=2, rounds=2, **TINY)
+    one, two = load_residual(a["out"]).arrays(), load_residual(b["out"]).arrays()
+    assert one.keys() == two.keys() and all(np.array_equal(one[k], two[k]) for k in one)
+
+
+def test_distill_refuses_bad_teachers_and_settings(tmp_path):
+    shipped = TEACHER
+    assert load_residual(shipped).meta["residual_scale"] == 0.3
+    with pytest.raises(ValueError, match="a turn_right residual, not turn_left"):
+        distill("turn_left", tmp_path / "w", tmp_path / "r", teacher=shipped, **TINY)
+    with pytest.raises(ValueError, match="overwrite its teacher"):
+        distill("turn_right", tmp_path / "w", TEACHER_DIR, **TINY)  # the default teacher, written over
+    with pytest.raises(ValueError, match="history must be an integer from 1 to 50"):
+        distill("turn_right", tmp_path / "w", tmp_path / "r", teacher=shipped, history=0, **TINY)
+    with pytest.raises(ValueError, match="rounds must be a positive integer"):
+        distill("turn_right", tmp_path / "w", tmp_path / "r", teacher=shipped, **(TINY | {"rounds": 0}))
+    with pytest.raises(ValueError, match=r"residual_scale must be in \(0, 1\] action units, got 1.5"):
+        distill("turn_right", tmp_path / "w", tmp_path / "r", teacher=shipped, residual_scale=1.5, **TINY)
+    with pytest.raises(ValueError, match="no teacher"):
+        distill("turn_right", tmp_path / "w", tmp_path / "r", teacher=tmp_path / "none.npz", **TINY)
+    assert not (tmp_path / "w").exists() and not (tmp_path / "r").exists()  # nothing written
+
+
+def test_cli_distill_expert(tmp_path, capsys):
+    args = ["distill-expert", "--skills", "turn_right", "--teacher", str(TEACHER_DIR), "--history", "2",
+            "--residual-scale", "0.5",
+            "--rounds", "1", "--robots", "2", "--round-seconds", "0.1", "--grad-steps", "2",
+            "--work-dir", str(tmp_path / "w"), "--residual-dir", str(tmp_path / "r")]  # fmt: skip
+    assert main(args) == 0
+    assert "turn_right: 1 rounds" in capsys.readouterr().out
+    student = load_residual(tmp_path / "r" / "turn_right.npz")
+    assert student.meta["history"] == 2 and student.meta["residual_scale"] == 0.5
+    assert main(["distill-expert", "--skills", "turn_right", "--teacher", str(tmp_path / "nothing")]) == 2
+    assert "no turn_right.npz there" in capsys.readouterr().err
+    assert main(["distill-expert", "--skills", "walk"]) == 2
+    assert "trot" in capsys.readouterr().err
