@@ -17,10 +17,11 @@ def test_each_shipped_recipe_is_the_chain_its_shipped_residual_records(skill):
     if "distill" in recipe:  # the chain made the teacher; the shipped file is its student
         teacher = load_residual(TEACHER_DIR / f"{skill}.npz")
         assert shipped.meta["distilled_from"]["sha256"] == teacher.digest
+        rounds = recipe["distill"]["rounds"]
+        assert shipped.meta["rounds"] == (rounds[-1] if isinstance(rounds, list) else rounds)
         for key, value in recipe["distill"].items():
-            if value is not None:  # None: the teacher's (residual_scale)
+            if value is not None and key != "rounds":  # None: the teacher's (residual_scale)
                 assert shipped.meta.get(key, value) == value, (key, shipped.meta.get(key), value)
-        assert shipped.meta["rounds"] == recipe["distill"]["rounds"]
         shipped = teacher
     members = shipped.members if isinstance(shipped, ResidualEnsemble) else [shipped]
     assert len(members) == len(recipe["ship"])
@@ -115,7 +116,7 @@ def test_bad_recipes_are_refused_with_the_skill_the_run_and_the_problem(tmp_path
 
 
 def test_a_distill_entry_ships_the_student_of_the_chain(tmp_path):
-    distill = {"history": 2, "rounds": 1, "num_envs": 2, "round_s": 0.1, "grad_steps": 2, "batch_size": 16,
+    distill = {"history": 2, "rounds": [1, 2], "num_envs": 2, "round_s": 0.1, "grad_steps": 2, "batch_size": 16,
                "hidden": 8, "note": "tiny"}  # fmt: skip
     path = tmp_path / "recipes.json"
     path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128], "num_envs": 4}], "ship": ["a"],
@@ -128,10 +129,21 @@ def test_a_distill_entry_ships_the_student_of_the_chain(tmp_path):
     assert first["out"] == str(tmp_path / "o" / "turn_left.npz") and first["identical"] is None
     assert teacher.meta["steps"] == 128 and "distilled_from" not in teacher.meta
     assert student.meta["distilled_from"]["sha256"] == teacher.digest and student.meta["history"] == 2
+    assert student.meta["rounds"] == 2  # one round, then extended by one
+    log = (tmp_path / "w" / "turn_left" / "distill" / "turn_left" / "log.jsonl").read_text().splitlines()
+    assert len(log) == 2
     # again in the same folders: nothing trains, and both files are the same bits
     again = reproduce("turn_left", tmp_path / "w", tmp_path / "o2", recipes=recipes, threads=1,
                       compare_with=tmp_path / "o" / "turn_left.npz")  # fmt: skip
     assert again["identical"] == {"a": True, "distill": True}
+    path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128]}], "ship": ["a"],
+                                              "distill": {"epochs": 3}}}))  # fmt: skip
+    with pytest.raises(ValueError, match=r"turn_left distill: unknown key"):
+        load_recipes(path)
+    path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128]}], "ship": ["a"],
+                                              "distill": {"rounds": [24, 12]}}}))  # fmt: skip
+    with pytest.raises(ValueError, match=r"rounds must be a positive number of rounds or an increasing list"):
+        load_recipes(path)
     path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128]}], "ship": ["a"],
                                               "distill": {"epochs": 3}}}))  # fmt: skip
     with pytest.raises(ValueError, match=r"turn_left distill: unknown key\(s\) \['epochs'\]; valid: \['batch_size'"):

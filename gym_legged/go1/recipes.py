@@ -23,7 +23,8 @@ recipes, and for some skills an ensemble of several such runs. ``expert_recipes.
 A skill's entry may also hold ``"distill": {<option>: value, "note": str}``: the shipped
 runs then make the **teacher** (``RESIDUAL_DIR/teachers/<skill>.npz``), and the shipped file
 is the student distilled from it (:func:`~gym_legged.go1.distill.distill`, its options
-:data:`DISTILL_OPTIONS`, each with distill()'s default when absent).
+:data:`DISTILL_OPTIONS`, each with distill()'s default when absent; ``rounds`` may be a
+list, a run extended by ``--rounds``, like a run's ``stages``).
 
 ``diffuseloco train-experts --reproduce`` runs them (:func:`reproduce`): every run in its
 own folder, ``WORK/<skill>/<name>/``, resumable like any training run (a finished run only
@@ -159,6 +160,13 @@ def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
             unknown = sorted(set(d) - {*DISTILL_OPTIONS, "note"})
             if unknown:
                 _fail(source, f"{skill} distill", f"unknown key(s) {unknown}; valid: {sorted(DISTILL_OPTIONS)}")
+            rounds = d.get("rounds", 1)
+            if not (isinstance(rounds, int) and rounds > 0) and not (
+                isinstance(rounds, list) and rounds and all(isinstance(r, int) and r > 0 for r in rounds)
+                and all(b > a for a, b in zip(rounds, rounds[1:]))
+            ):  # fmt: skip
+                _fail(source, f"{skill} distill", f"rounds must be a positive number of rounds or an increasing "
+                      f"list of them (a run extended by --rounds), got {rounds!r}")  # fmt: skip
             out[skill]["distill"] = {**distill_options(), **{k: v for k, v in d.items() if k != "note"}}
     return out
 
@@ -267,8 +275,10 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
     if distilled is not None:
         from gym_legged.go1.distill import distill
 
-        distill(skill, Path(work_dir) / skill / "distill", out_dir=out_dir, teacher=out, threads=threads,
-                device=device, label=f"{skill}/distill", **distilled)  # fmt: skip
+        stages = distilled["rounds"] if isinstance(distilled["rounds"], list) else [distilled["rounds"]]
+        for rounds in stages:  # a run extended by --rounds: the learning rate's schedule is each call's
+            distill(skill, Path(work_dir) / skill / "distill", out_dir=out_dir, teacher=out, threads=threads,
+                    device=device, label=f"{skill}/distill", **{**distilled, "rounds": rounds})  # fmt: skip
         if student_before is not None:
             student = _members(load_residual(final))
             identical = dict(identical or {}) | {
