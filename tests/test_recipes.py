@@ -17,8 +17,7 @@ def test_each_shipped_recipe_is_the_chain_its_shipped_residual_records(skill):
     if "distill" in recipe:  # the chain made the teacher; the shipped file is its student
         teacher = load_residual(TEACHER_DIR / f"{skill}.npz")
         assert shipped.meta["distilled_from"]["sha256"] == teacher.digest
-        rounds = recipe["distill"]["rounds"]
-        assert shipped.meta["rounds"] == (rounds[-1] if isinstance(rounds, list) else rounds)
+        assert shipped.meta["rounds"] == recipe["distill"]["rounds"][-1]
         for key, value in recipe["distill"].items():
             if value is not None and key != "rounds":  # None: the teacher's (residual_scale)
                 assert shipped.meta.get(key, value) == value, (key, shipped.meta.get(key), value)

@@ -24,7 +24,8 @@ A skill's entry may also hold ``"distill": {<option>: value, "note": str}``: the
 runs then make the **teacher** (``RESIDUAL_DIR/teachers/<skill>.npz``), and the shipped file
 is the student distilled from it (:func:`~gym_legged.go1.distill.distill`, its options
 :data:`DISTILL_OPTIONS`, each with distill()'s default when absent; ``rounds`` may be a
-list, a run extended by ``--rounds``, like a run's ``stages``).
+list, a run extended by ``--rounds``, like a run's ``stages``, and :func:`load_recipes`
+gives it as one).
 
 ``diffuseloco train-experts --reproduce`` runs them (:func:`reproduce`): every run in its
 own folder, ``WORK/<skill>/<name>/``, resumable like any training run (a finished run only
@@ -97,6 +98,13 @@ def distill_options() -> dict[str, Any]:
     return {k: params[k].default for k in DISTILL_OPTIONS}
 
 
+def _increasing_counts(value) -> bool:
+    """Whether ``value`` is a non-empty list of increasing positive integers (a run's stages)."""
+    return (isinstance(value, list) and bool(value)
+            and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)
+            and all(b > a for a, b in zip(value, value[1:])))  # fmt: skip
+
+
 def _fail(source: str, where: str, problem: str) -> None:
     raise ValueError(f"{source}: {where}: {problem}")
 
@@ -141,9 +149,7 @@ def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
             if name in runs:
                 _fail(source, where, "a second run of that name")
             stages = run.get("stages")
-            if (not isinstance(stages, list) or not stages
-                    or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in stages)
-                    or any(b <= a for a, b in zip(stages, stages[1:]))):  # fmt: skip
+            if not _increasing_counts(stages):
                 _fail(source, where, f"stages must be a list of increasing positive step counts, got {stages!r}")
             parent = run.get("init_from")
             if parent is not None and parent not in runs:
@@ -160,14 +166,13 @@ def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
             unknown = sorted(set(d) - {*DISTILL_OPTIONS, "note"})
             if unknown:
                 _fail(source, f"{skill} distill", f"unknown key(s) {unknown}; valid: {sorted(DISTILL_OPTIONS)}")
-            rounds = d.get("rounds", 1)
-            if not (isinstance(rounds, int) and rounds > 0) and not (
-                isinstance(rounds, list) and rounds and all(isinstance(r, int) and r > 0 for r in rounds)
-                and all(b > a for a, b in zip(rounds, rounds[1:]))
-            ):  # fmt: skip
+            opts = {**distill_options(), **{k: v for k, v in d.items() if k != "note"}}
+            rounds = opts["rounds"]
+            opts["rounds"] = stages = rounds if isinstance(rounds, list) else [rounds]
+            if not _increasing_counts(stages):
                 _fail(source, f"{skill} distill", f"rounds must be a positive number of rounds or an increasing "
                       f"list of them (a run extended by --rounds), got {rounds!r}")  # fmt: skip
-            out[skill]["distill"] = {**distill_options(), **{k: v for k, v in d.items() if k != "note"}}
+            out[skill]["distill"] = opts
     return out
 
 
@@ -239,10 +244,11 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
     def read(path):
         return _members(load_residual(path)) if path is not None and Path(path).is_file() else None
 
-    before = read(compare_with)
-    teacher_before = read(Path(compare_with).parent / "teachers" / Path(compare_with).name) if compare_with else None
-    if distilled is not None:
-        before, student_before = teacher_before, before
+    if distilled is None:
+        before, student_before = read(compare_with), None
+    else:  # the shipped runs make the teacher, compared with the one beside compare_with
+        teacher_file = Path(compare_with).parent / "teachers" / Path(compare_with).name if compare_with else None
+        before, student_before = read(teacher_file), read(compare_with)
     start = time.perf_counter()
     files: dict[str, Path] = {}
     for name, run in recipe["runs"].items():  # refuse a folder holding another recipe's run before any training
@@ -275,8 +281,7 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
     if distilled is not None:
         from gym_legged.go1.distill import distill
 
-        stages = distilled["rounds"] if isinstance(distilled["rounds"], list) else [distilled["rounds"]]
-        for rounds in stages:  # a run extended by --rounds: the learning rate's schedule is each call's
+        for rounds in distilled["rounds"]:  # a run extended by --rounds: the learning rate's schedule is each call's
             distill(skill, Path(work_dir) / skill / "distill", out_dir=out_dir, teacher=out, threads=threads,
                     device=device, label=f"{skill}/distill", **{**distilled, "rounds": rounds})  # fmt: skip
         if student_before is not None:
