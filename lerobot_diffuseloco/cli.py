@@ -171,7 +171,9 @@ def _ensemble_residuals(args: argparse.Namespace) -> int:
 _RECIPE_FLAGS = {"steps": "--steps", "seed": "--seed", "robots_rl": "--robots-rl", "randomization": "--randomization",
                  "push_interval": "--push-interval", "residual_scale": "--residual-scale", "gamma": "--gamma",
                  "tracking_weight": "--tracking-weight", "contact_weight": "--contact-weight",
-                 "history": "--history", "estimator": "--estimator", "init_from": "--init-from"}  # fmt: skip
+                 "history": "--history", "estimator": "--estimator", "init_from": "--init-from",
+                 "sensor_noise_scale": "--sensor-noise-scale",
+                 "privileged_velocity": "--privileged-velocity"}  # fmt: skip
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -228,7 +230,9 @@ def _train_experts(args: argparse.Namespace) -> int:
                                     residual_scale=args.residual_scale, gamma=args.gamma,
                                     tracking_weight=args.tracking_weight,
                                     contact_weight=args.contact_weight, history=args.history,
-                                    estimator=_estimator_file(args.estimator, skill))  # fmt: skip
+                                    estimator=_estimator_file(args.estimator, skill),
+                                    sensor_noise_scale=args.sensor_noise_scale,
+                                    privileged_velocity=args.privileged_velocity)  # fmt: skip
             print(f"{skill}: {result['steps']:,} env steps, {result['seconds_this_run']:.0f} s this run -> "
                   f"{result['out']}")  # fmt: skip
         return 0
@@ -367,6 +371,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--estimator", default=None, metavar="DIR", help="residual: train generator and residual on "
                     "the gyro estimate of DIR/<skill>.npz (written by fit-estimator); the expert then runs "
                     "with gym_legged/go1/estimators/<skill>.npz, which must be it")  # fmt: skip
+    tr.add_argument("--sensor-noise-scale", type=float, default=None, metavar="F",
+                    help="residual: a factor on the training robots' sensor noise in place of the preset's (0: exact "
+                    "readings, a teacher for distill-expert); a resumed run needs its checkpoint's")  # fmt: skip
+    tr.add_argument("--privileged-velocity", action="store_true",
+                    help="residual: the generator takes the simulator's true base velocity in place of its estimate: "
+                    "a teacher for distill-expert, not a deployable expert")  # fmt: skip
     tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "

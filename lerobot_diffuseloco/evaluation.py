@@ -432,6 +432,11 @@ def run_trials(
     then on: the vector env's NEXT_STEP autoreset restarts it, and ``policy.reset_envs``
     is called for it, but nothing it does afterwards counts.
 
+    A policy whose ``privileged`` attribute is true (a distillation teacher, e.g. a
+    :class:`~gym_legged.go1.residual.ResidualExpert` trained with ``privileged_velocity``)
+    also gets the simulator's true base velocity of the step in ``obs["base_lin_vel"]``
+    (zeros at the start): what such a teacher does, not a deployable controller.
+
     Args:
         policy: drives the batch; ``policy.reset(num_trials)`` is called first, after
             ``policy.seed(seed)`` if the policy has a ``seed`` method.
@@ -465,12 +470,17 @@ def run_trials(
     target = spec.target
     try:
         obs, _ = envs.reset(seed=int(seed))
+        privileged = bool(getattr(policy, "privileged", False))
+        if privileged:
+            obs = {**obs, "base_lin_vel": np.zeros((n, 3))}
         if callable(getattr(policy, "seed", None)):
             policy.seed(int(seed))
         policy.reset(n)
         ended = np.zeros(n, dtype=bool)  # episodes that ended last step: this step restarts them
         for t in range(total):
             obs, _, terminated, truncated, info = envs.step(policy.act(obs))
+            if privileged:
+                obs = {**obs, "base_lin_vel": np.where(ended[:, None], 0.0, np.asarray(info["base_lin_vel"]))}
             if ended.any():
                 policy.reset_envs(np.flatnonzero(ended))  # obs now holds their reset observations
             if (truncated & alive).any():

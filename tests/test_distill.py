@@ -154,3 +154,51 @@ def test_cli_distill_expert(tmp_path, capsys):
     assert "no turn_right.npz there" in capsys.readouterr().err
     assert main(["distill-expert", "--skills", "walk"]) == 2
     assert "trot" in capsys.readouterr().err
+
+
+def test_a_privileged_teacher_reads_the_true_velocity_and_its_student_does_not(tmp_path, monkeypatch):
+    from gym_legged.go1.residual_train import train
+
+    gen = GaitExpert("trot", trained_params("trot"), privileged=True)
+    env = _vec(3)
+    obs, _ = env.reset(seed=0)
+    gen.reset(3)
+    with pytest.raises(ValueError, match=r"privileged trot generator needs obs\['base_lin_vel'\]"):
+        gen.act(obs)
+    v = np.array([[0.1, 0.2, 0.0], [0.3, -0.1, 0.05], [0.0, 0.0, 0.0]])
+    gen.act({**obs, "base_lin_vel": v})
+    np.testing.assert_array_equal(gen.v_est, v[:, :2])
+    # a privileged teacher, trained on exact readings
+    train("trot", tmp_path / "w", out_dir=tmp_path / "t", steps=128, num_envs=4, threads=1, sensor_noise_scale=0,
+          privileged_velocity=True)  # fmt: skip
+    teacher = load_residual(tmp_path / "t" / "trot.npz")
+    assert teacher.meta["privileged_velocity"] is True and teacher.meta["sensor_noise_scale"] == 0.0
+    assert ResidualExpert("trot", teacher).privileged and ResidualExpert("trot", teacher).expert.privileged
+    with pytest.raises(ValueError, match="trained on a privileged generator, and the generator given is not"):
+        ResidualExpert("trot", teacher, expert=GaitExpert("trot", trained_params("trot")))
+    # distilled: the teacher is given the velocity of the step before (zeros at the start)
+    infos, given = [], []
+    make_vec = gym.make_vec
+
+    class Recorded:
+        def __init__(self, env):
+            self.env = env
+
+        def __getattr__(self, name):
+            return getattr(self.env, name)
+
+        def step(self, action):
+            out = self.env.step(action)
+            infos.append(np.asarray(out[-1]["base_lin_vel"]).copy())
+            return out
+
+    monkeypatch.setattr(gym, "make_vec", lambda *a, **kw: Recorded(make_vec(*a, **kw)))
+    act = ResidualExpert.act
+    monkeypatch.setattr(ResidualExpert, "act", lambda self, o: (given.append(o.get("base_lin_vel")), act(self, o))[1])
+    distill("trot", tmp_path / "d", tmp_path / "s", teacher=tmp_path / "t" / "trot.npz", history=2, rounds=1, **TINY)
+    assert len(given) == len(infos) == 15 and not given[0].any()
+    for before, seen in zip(infos, given[1:]):
+        np.testing.assert_array_equal(seen, before)
+    student = load_residual(tmp_path / "s" / "trot.npz")
+    assert student.meta["distilled_from"]["privileged_velocity"] is True
+    assert "privileged_velocity" not in student.meta and not ResidualExpert("trot", student).privileged

@@ -119,6 +119,37 @@ def test_falls_are_counted_and_excluded(stand_result):
     assert np.isnan(res.ev_trial[[0, 2]]).all() and np.isfinite(res.ev_trial[[1, 3]]).all()
 
 
+class Privileged(Collapse):
+    """Collapse, privileged: it records the true base velocity it is given."""
+
+    privileged = True
+
+    def reset(self, num_envs: int) -> None:
+        super().reset(num_envs)
+        self.seen = []
+
+    def act(self, obs):
+        self.seen.append(obs.get("base_lin_vel"))
+        return super().act(obs)
+
+
+def test_a_privileged_policy_gets_the_true_base_velocity():
+    policy = Privileged(fall_every=2)
+    res = run_trials(policy, "forward_0.5", 4, seed=0, settle_steps=5, measure_steps=50)
+    assert res.fell.tolist() == [True, False, True, False]
+    seen = np.stack(policy.seen)  # (steps, robots, 3): all given, the first zeros (at rest)
+    assert seen.shape == (55, 4, 3) and not seen[0].any() and np.abs(seen[1:4]).max() > 0.01
+    # a fallen robot restarts at rest: zeros in the observation of the step that restarts it
+    # (seen[k] is the observation after step k - 1; the autoreset comes the step after the fall)
+    restart = int(res.fall_step[0]) + 2
+    assert not seen[restart, 0].any() and seen[restart - 1, 0].any()
+    plain = Collapse(fall_every=2)
+    plain.act = lambda obs: (policy.seen.append("base_lin_vel" in obs), Collapse.act(plain, obs))[1]
+    policy.seen = []
+    run_trials(plain, "forward_0.5", 4, seed=0, settle_steps=1, measure_steps=2)
+    assert policy.seen == [False, False, False]  # not given to the others
+
+
 def test_all_fallen_task_is_valid_json(tmp_path, stand_result):
     r = evaluate(Collapse(fall_every=1), tasks=["turn_left"], trials=2, **FAST)
     m = r["tasks"]["turn_left"]

@@ -51,8 +51,9 @@ def _tiny(tmp_path, runs, ship, name="recipes.json"):
 def test_reproduce_runs_the_chain_resumably_and_the_same_bits_twice(tmp_path):
     runs = [
         {"name": "a", "stages": [128, 256], "num_envs": 4, "gamma": 0.99},
-        {"name": "b", "init_from": "a", "stages": [128], "num_envs": 4, "seed": 1, "contact_weight": 1.0},
-    ]
+        {"name": "b", "init_from": "a", "stages": [128], "num_envs": 4, "seed": 1, "contact_weight": 1.0,
+         "sensor_noise_scale": 0},
+    ]  # fmt: skip
     recipes = load_recipes(_tiny(tmp_path, runs, ["a", "b"]))
     first = reproduce("turn_left", tmp_path / "w1", tmp_path / "o1", recipes=recipes, threads=1, checkpoint_every=128)
     assert first["steps"] == 256 + 128 and first["identical"] is None
@@ -63,6 +64,7 @@ def test_reproduce_runs_the_chain_resumably_and_the_same_bits_twice(tmp_path):
     a_file = tmp_path / "w1" / "turn_left" / "a" / "turn_left.npz"
     assert b.meta["init_from"]["sha256"] == ResidualMLP.load(a_file).digest
     assert b.meta["steps"] == 256 + 128 and b.meta["seed"] == 1 and b.meta["contact_weight"] == 1.0
+    assert b.meta["sensor_noise_scale"] == 0 and "sensor_noise_scale" not in a.meta
     # Run again in the same folder: every run is finished, nothing trains, the same file.
     again = reproduce("turn_left", tmp_path / "w1", tmp_path / "o1b", recipes=recipes, threads=1,
                       compare_with=tmp_path / "o1" / "turn_left.npz")  # fmt: skip
@@ -81,6 +83,11 @@ def test_reproduce_runs_the_chain_resumably_and_the_same_bits_twice(tmp_path):
     with pytest.raises(ValueError, match=r"turn_left run 'a': .* holds a run with gamma 0.99 \(recipe: 0.98\)"):
         reproduce("turn_left", tmp_path / "w1", tmp_path / "o4", recipes=changed, threads=1)
     assert not (tmp_path / "o4").exists()
+    # An option the checkpoint records by its absence (the preset's noise) is compared too.
+    noisy = load_recipes(_tiny(tmp_path, [runs[0], {k: v for k, v in runs[1].items() if k != "sensor_noise_scale"}],
+                               ["a", "b"], "noisy.json"))  # fmt: skip
+    with pytest.raises(ValueError, match=r"run 'b': .* holds a run with sensor_noise_scale 0.0 \(recipe: None\)"):
+        reproduce("turn_left", tmp_path / "w1", tmp_path / "o4", recipes=noisy, threads=1)
     single = ResidualMLP.load(tmp_path / "o3" / "turn_left.npz")  # one shipped run: the file is that residual
     np.testing.assert_array_equal(single.weights[0], ResidualMLP.load(tmp_path / "w3" / "turn_left" / "a" /
                                                                       "turn_left.npz").weights[0])  # fmt: skip

@@ -418,3 +418,56 @@ def test_the_2026_12_15_expert_set_is_the_default_policys_data_experts():
         make_expert("trot", expert_set="x")
     with pytest.raises(ValueError, match="has none: drop the set"):
         make_expert("trot", residual=False, expert_set="2026-12-15")
+
+
+def test_a_teacher_trains_on_exact_readings_and_keeps_them_when_resumed(tmp_path):
+    from gym_legged.go1.residual_train import ResidualTrainEnv, train
+
+    env = ResidualTrainEnv("turn_left", num_envs=4, num_threads=1, sensor_noise_scale=0)
+    env.reset()
+    for _ in range(3):
+        env.step(np.zeros((4, 12), np.float32))
+    # the robots' readings are the exact ones; the preset's noise by default
+    np.testing.assert_array_equal(env._obs["robot_io"], env.env.unwrapped.exact_robot_io)
+    env.close()
+    noisy = ResidualTrainEnv("turn_left", num_envs=4, num_threads=1)
+    noisy.reset()
+    assert np.abs(noisy._obs["robot_io"] - noisy.env.unwrapped.exact_robot_io).max() > 0.01
+    noisy.close()
+    work, out = tmp_path / "work", tmp_path / "out"
+    train("turn_left", work, out_dir=out, steps=128, num_envs=4, threads=1, sensor_noise_scale=0)
+    assert ResidualMLP.load(out / "turn_left.npz").meta["sensor_noise_scale"] == 0.0
+    with pytest.raises(ValueError, match="was trained with sensor_noise_scale 0.0, not None"):
+        train("turn_left", work, out_dir=out, steps=256, num_envs=4, threads=1)
+    train("turn_left", work, out_dir=out, steps=256, num_envs=4, threads=1, sensor_noise_scale=0)
+    assert ResidualMLP.load(out / "turn_left.npz").meta["steps"] == 256
+    # the preset's noise is recorded by its absence, as in every file made before the option
+    train("turn_left", tmp_path / "w2", out_dir=tmp_path / "o2", steps=128, num_envs=4, threads=1)
+    assert "sensor_noise_scale" not in ResidualMLP.load(tmp_path / "o2" / "turn_left.npz").meta
+    with pytest.raises(ValueError, match=r"sensor_noise_scale must be a number from 0 \(exact readings\) to 10"):
+        train("turn_left", tmp_path / "w3", out_dir=out, steps=128, num_envs=4, threads=1, sensor_noise_scale=-1)
+    assert not (tmp_path / "w3").exists()
+
+
+def test_a_privileged_teacher_trains_on_the_true_velocity(tmp_path):
+    from gym_legged.go1.residual_train import ResidualTrainEnv, train
+
+    env = ResidualTrainEnv("trot", num_envs=4, num_threads=1, privileged_velocity=True)
+    infos = []
+    step = env.env.step
+    env.env.step = lambda action: (lambda out: (infos.append(out[-1]), out)[1])(step(action))
+    env.reset()
+    assert not env.expert.v_est.any()  # at rest after the reset
+    for _ in range(3):
+        env.step_async(np.zeros((4, 12), np.float32))
+        env.step_wait()
+        np.testing.assert_array_equal(env.expert.v_est, infos[-1]["base_lin_vel"][:, :2])
+    assert np.abs(env.expert.v_est).max() > 1e-3
+    env.close()
+    work, out = tmp_path / "work", tmp_path / "out"
+    train("trot", work, out_dir=out, steps=128, num_envs=4, threads=1, privileged_velocity=True)
+    assert ResidualMLP.load(out / "trot.npz").meta["privileged_velocity"] is True
+    with pytest.raises(ValueError, match="was trained with privileged_velocity True, not False"):
+        train("trot", work, out_dir=out, steps=256, num_envs=4, threads=1)
+    with pytest.raises(ValueError, match="privileged_velocity must be True or False, got 1"):
+        train("trot", tmp_path / "w2", out_dir=out, steps=128, num_envs=4, threads=1, privileged_velocity=1)

@@ -5,7 +5,8 @@ condition the gyro's noise (uniform +-0.3 rad/s) is as large as a turn's command
 filters in front of the residual cost it more in lag than they take off the noise
 (docs/experts-log.md). Simulation has what a real robot lacks: the readings without the
 noise. The **teacher** is a trained residual expert fed those exact readings
-(``Go1LocomotionVectorEnv.exact_robot_io``); the **student** is the same gait generator
+(``Go1LocomotionVectorEnv.exact_robot_io``), and a privileged one (trained with
+``privileged_velocity``) the true base velocity too; the **student** is the same gait generator
 fed the noisy readings, plus a residual that sees a sensor history of ``history`` control
 steps (:class:`~gym_legged.go1.residual.SensorHistory`) and is fitted by regression to
 what the teacher would do:
@@ -37,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert
+from gym_legged.go1.experts import PRIVILEGED_VELOCITY, RESIDUAL_DIR, GaitExpert
 from gym_legged.go1.residual import (
     FEATURES,
     SENSORS,
@@ -87,20 +88,25 @@ def _rollout(env, teacher: ResidualExpert, gen: GaitExpert, scale: float, studen
              history: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:  # fmt: skip
     """One round: (features (T, N, F), labels (T, N, 12), alive (T, N), falls).
 
-    The teacher acts on the exact readings, the generator on the noisy ones; ``student``
-    (``None``: the teacher) drives. A robot is kept until its first fall.
+    The teacher acts on the exact readings (and a privileged teacher on the true base
+    velocity of the step before, zeros at the start), the generator on the noisy ones;
+    ``student`` (``None``: the teacher) drives. A robot is kept until its first fall.
     """
     n = env.num_envs
     teacher.reset(n)
     gen.reset(n)
     obs, _ = env.reset(seed=seed)
+    velocity = np.zeros((n, 3))  # the robots start at rest
     feats = np.zeros((steps, n, FEATURES), np.float32)
     labels = np.zeros((steps, n, 12), np.float32)
     alive = np.zeros((steps, n), bool)
     up = np.ones(n, bool)
     idx = np.arange(n)
     for t in range(steps):
-        a_teacher = teacher.act({"robot_io": env.exact_robot_io, "goal": obs["goal"]})
+        seen = {"robot_io": env.exact_robot_io, "goal": obs["goal"]}
+        if teacher.privileged:
+            seen[PRIVILEGED_VELOCITY] = velocity
+        a_teacher = teacher.act(seen)
         base = gen.act(obs)
         feats[t] = features(gen, obs, base)
         labels[t] = np.clip((a_teacher - base) / scale, -1.0, 1.0)
@@ -110,7 +116,8 @@ def _rollout(env, teacher: ResidualExpert, gen: GaitExpert, scale: float, studen
         else:
             x = windows(feats[: t + 1], np.full(n, t), idx, history)
             action = np.clip(base + scale * student(x), -1.0, 1.0).astype(np.float32)
-        obs, _, term, trunc, _ = env.step(action)
+        obs, _, term, trunc, info = env.step(action)
+        velocity = np.asarray(info["base_lin_vel"], dtype=np.float64)
         up &= ~(term | trunc)
     return feats, labels, alive, int((~up).sum())
 
@@ -236,6 +243,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
             "round_s": round_s, "grad_steps": grad_steps, "batch_size": batch_size, "hidden": hidden, "lr": lr,
             "distilled_from": {"sha256": teacher_res.digest,
                                "ensemble": isinstance(teacher_res, ResidualEnsemble)}}  # fmt: skip
+    if teacher_expert.privileged:
+        meta["distilled_from"]["privileged_velocity"] = True
 
     def student() -> ResidualMLP:
         lin = [m for m in net if isinstance(m, torch.nn.Linear)]

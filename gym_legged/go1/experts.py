@@ -14,7 +14,9 @@ randomization:
   makes the env's soft loop (Kp 35, Kd 0.5) track like a stiffer one;
 * attitude feedback: stance legs lengthen or shorten to hold the body level;
 * a proprioceptive velocity estimate (stance feet's motion in the body frame, filtered)
-  closes the speed loop with an integrator on the stride.
+  closes the speed loop with an integrator on the stride. A *privileged* generator (a
+  teacher for :mod:`gym_legged.go1.distill`) takes the simulator's true base velocity,
+  ``obs[PRIVILEGED_VELOCITY]``, in place of the estimate.
 
 See ``docs/experts.md`` for the reasoning, the measured tables and the parameters.
 """
@@ -33,7 +35,13 @@ from gym_legged.go1 import kinematics as kin
 from gym_legged.go1.skills import SKILLS, check_skill
 from gym_legged.policy import LocomotionPolicy
 
-__all__ = ["EXPERT_SETS", "GAITS", "GaitExpert", "GaitParams", "SKILLS", "expert_set_files", "make_expert"]
+__all__ = ["EXPERT_SETS", "GAITS", "PRIVILEGED_VELOCITY", "GaitExpert", "GaitParams", "SKILLS", "expert_set_files",
+           "make_expert"]  # fmt: skip
+
+#: The observation key a privileged generator reads its velocity from: the simulator's
+#: true base velocity in the body frame (the env's ``info["base_lin_vel"]`` of the step
+#: that gave the observation; zeros for a robot just reset, which starts at rest).
+PRIVILEGED_VELOCITY = "base_lin_vel"
 
 
 @dataclass(frozen=True)
@@ -110,10 +118,14 @@ class GaitExpert(LocomotionPolicy):
     Args:
         skill: one of :data:`~gym_legged.go1.skills.SKILLS`; sets the gait.
         params: override the skill's :class:`GaitParams`.
+        privileged: take the true base velocity, ``obs[PRIVILEGED_VELOCITY]`` (N, 2 or 3),
+            in place of the proprioceptive estimate: a teacher's generator, which only
+            simulation can feed.
     """
 
-    def __init__(self, skill: str, params: GaitParams | None = None) -> None:
+    def __init__(self, skill: str, params: GaitParams | None = None, privileged: bool = False) -> None:
         self.skill = check_skill(skill)
+        self.privileged = bool(privileged)
         self.name = f"gait:{skill}"  # the generator alone; a ResidualExpert over it is expert:<skill>
         self.params = params or GAITS[SKILL_GAIT[skill]]
         self.dt = c.CONTROL_DT
@@ -174,7 +186,16 @@ class GaitExpert(LocomotionPolicy):
         stance = self.prev_mid_stance
         count = stance.sum(1, keepdims=True)
         v_meas = (ground_vel[..., :2] * stance[..., None]).sum(1) / np.maximum(count, 1)
-        self.v_est += 0.15 * (p.velocity_scale * v_meas - self.v_est)
+        if self.privileged:
+            if PRIVILEGED_VELOCITY not in obs:
+                raise ValueError(
+                    f"a privileged {self.skill} generator needs obs[{PRIVILEGED_VELOCITY!r}], the true base velocity "
+                    f"(the env's info[{PRIVILEGED_VELOCITY!r}]); only simulation gives it (distill-expert feeds its "
+                    f"teacher with it), so a deployable expert must not be privileged"
+                )
+            self.v_est = np.asarray(obs[PRIVILEGED_VELOCITY], dtype=np.float64)[:, :2].copy()
+        else:
+            self.v_est += 0.15 * (p.velocity_scale * v_meas - self.v_est)
         self.prev_feet = feet
 
         # Speed loop: integrate the error on the commanded planar velocity.

@@ -15,7 +15,8 @@ recipes, and for some skills an ensemble of several such runs. ``expert_recipes.
 * ``init_from``: an earlier run of the same skill the run starts from (none: from scratch);
 * options, each with :func:`train`'s default when absent: ``seed``, ``num_envs``,
   ``randomization``, ``push_interval``, ``residual_scale``, ``gamma``, ``tracking_weight``,
-  ``contact_weight``, ``history``;
+  ``contact_weight``, ``history``, ``sensor_noise_scale`` (0: a teacher on exact readings),
+  ``privileged_velocity`` (a teacher on the true base velocity);
 * ``ship``: the runs whose residuals make the shipped file, one (the file is that
   residual) or several (a :class:`~gym_legged.go1.residual.ResidualEnsemble` of them, in
   this order).
@@ -74,7 +75,7 @@ SHIPPED_RECIPES = Path(__file__).with_name("expert_recipes.json")
 #: A run's options: the keywords of :func:`~gym_legged.go1.residual_train.train` a recipe
 #: may set; absent, each takes train()'s default (:func:`options`).
 OPTION_NAMES = ("seed", "num_envs", "randomization", "push_interval", "residual_scale", "gamma", "tracking_weight",
-                "contact_weight", "history")  # fmt: skip
+                "contact_weight", "history", "sensor_noise_scale", "privileged_velocity")  # fmt: skip
 _KEYS = {"name", "stages", "init_from", "note", *OPTION_NAMES}
 #: A skill's ``distill`` entry: the keywords of :func:`~gym_legged.go1.distill.distill` it may set.
 DISTILL_OPTIONS = ("history", "rounds", "num_envs", "round_s", "grad_steps", "batch_size", "hidden", "lr", "seed",
@@ -207,7 +208,9 @@ def _check_folder(saved: Path, run: dict, where: str) -> None:
 
     recipe = json.loads(saved.read_text())
     keys = [k for k in RECIPE_DEFAULTS if k in run]  # the estimator entries are not a recipe option
-    differ = [f"{k} {recipe[k]} (recipe: {run[k]})" for k in keys if k in recipe and recipe[k] != run[k]]
+    # an entry the checkpoint lacks was trained at its default (RECIPE_DEFAULTS)
+    differ = [f"{k} {recipe.get(k, RECIPE_DEFAULTS[k])} (recipe: {run[k]})" for k in keys
+              if recipe.get(k, RECIPE_DEFAULTS[k]) != run[k]]  # fmt: skip
     if differ:
         raise ValueError(f"{where}: {saved.parent} holds a run with {', '.join(differ)}; give another --work-dir")
 
@@ -261,7 +264,8 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
                   randomization=run["randomization"], threads=threads, device=device,
                   push_interval=run["push_interval"], init_from=parent, residual_scale=run["residual_scale"],
                   gamma=run["gamma"], tracking_weight=run["tracking_weight"], contact_weight=run["contact_weight"],
-                  history=run["history"], label=f"{skill}/{name}", **train_kwargs)  # fmt: skip
+                  history=run["history"], sensor_noise_scale=run["sensor_noise_scale"],
+                  privileged_velocity=run["privileged_velocity"], label=f"{skill}/{name}", **train_kwargs)  # fmt: skip
         files[name] = residual_path(skill, folder)
     final = residual_path(skill, out_dir)
     out = final if distilled is None else residual_path(skill, Path(out_dir) / "teachers")

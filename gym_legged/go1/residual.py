@@ -309,6 +309,7 @@ class ResidualEnsemble:
         "history": HISTORY,
         "gait_params": None,
         "estimator": None,
+        "privileged_velocity": False,
     }
 
     def __init__(self, members, meta: dict | None = None, sources: list[str] | None = None) -> None:
@@ -321,7 +322,7 @@ class ResidualEnsemble:
                 raise ValueError(
                     f"the ensemble's members differ in {key!r} ({values}); every member must be trained for the "
                     f"same skill, at the same residual scale, with the same sensor history and gyro estimator, "
-                    f"on the same gait parameters"
+                    f"on the same gait parameters and the same kind of generator (privileged or not)"
                 )
         self.members = members
         first = members[0].meta
@@ -387,13 +388,25 @@ class ResidualExpert(LocomotionPolicy):
     :mod:`gym_legged.go1.estimator`) runs with it: ``estimator`` if given, else the
     shipped one of the skill; its sha256 must be the one the residual records. Generator
     and residual then both see the estimated gyro.
+
+    A residual trained on a privileged generator (``meta["privileged_velocity"]``, a
+    teacher: ``train-experts --privileged-velocity``) runs on one, and ``privileged`` is
+    then true: its observations must carry the true base velocity
+    (``obs[PRIVILEGED_VELOCITY]``), which distillation and the evaluation give it.
     """
 
     def __init__(self, skill: str, residual: ResidualMLP | ResidualEnsemble, expert: GaitExpert | None = None,
                  estimator: GyroEstimator | None = None) -> None:  # fmt: skip
         self.skill = check_skill(skill)
         self.name = f"expert:{skill}"
-        self.expert = expert or GaitExpert(skill, trained_params(skill))
+        self.privileged = bool(residual.meta.get("privileged_velocity", False))
+        self.expert = expert or GaitExpert(skill, trained_params(skill), privileged=self.privileged)
+        if self.expert.privileged != self.privileged:
+            raise ValueError(
+                f"the {skill} residual was trained on a {'privileged' if self.privileged else 'proprioceptive'} "
+                f"generator, and the generator given is {'privileged' if self.expert.privileged else 'not'}; give "
+                f"GaitExpert(..., privileged={self.privileged}) or none"
+            )
         trained_on = residual.meta.get("gait_params")
         if trained_on is not None:
             mine = dataclasses.asdict(self.expert.params)

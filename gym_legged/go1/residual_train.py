@@ -19,7 +19,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
 from gym_legged.go1.estimator import GyroEstimator
-from gym_legged.go1.experts import RESIDUAL_DIR, GaitExpert, trained_params
+from gym_legged.go1.experts import PRIVILEGED_VELOCITY, RESIDUAL_DIR, GaitExpert, trained_params
 from gym_legged.go1.residual import (
     CONTACT_WEIGHT,
     FEATURES,
@@ -82,14 +82,18 @@ class ResidualTrainEnv(VecEnv):
     preset's strength) come every ``push_interval`` seconds (``None``: the preset's), by
     default more often than in the evaluation (5 s), so that recovering from one is a
     frequent lesson, not a rare one. The observation is :func:`residual_input` with a
-    sensor history of ``history`` steps.
+    sensor history of ``history`` steps. ``sensor_noise_scale`` replaces the preset's
+    sensor noise (0: exact readings); ``privileged_velocity`` runs the generator on the
+    true base velocity (:data:`~gym_legged.go1.experts.PRIVILEGED_VELOCITY`): both make
+    a teacher for :mod:`~gym_legged.go1.distill`.
     """
 
     def __init__(self, skill: str, num_envs: int = 128, randomization: str = "shifted", episode_s: float = 10.0,
                  seed: int = 0, num_threads: int | None = None, command_interval: tuple[float, float] = (1.0, 4.0),
                  push_interval: float | None = 2.0, residual_scale: float = RESIDUAL_SCALE,
                  tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
-                 history: int = HISTORY, estimator: GyroEstimator | None = None) -> None:  # fmt: skip
+                 history: int = HISTORY, estimator: GyroEstimator | None = None,
+                 sensor_noise_scale: float | None = None, privileged_velocity: bool = False) -> None:  # fmt: skip
         import gymnasium as gym
         from gymnasium import spaces
 
@@ -98,11 +102,14 @@ class ResidualTrainEnv(VecEnv):
         self.skill = check_skill(skill)
         vx, vy, wz = SKILL_COMMAND_RANGES[skill]
         self.steps = round(episode_s / 0.02)
+        self.sensor_noise_scale = _check_noise(sensor_noise_scale)
+        noise = {} if self.sensor_noise_scale is None else {"sensor_noise_scale": self.sensor_noise_scale}
         self.env = gym.make_vec("Go1Locomotion-v0", num_envs=num_envs, num_threads=num_threads,
                                 randomization=randomization, vx_range=vx, vy_range=vy, wz_range=wz,
                                 command_resample_interval=command_interval, max_episode_steps=self.steps,
-                                push_interval=push_interval)  # fmt: skip
-        self.expert = GaitExpert(skill, trained_params(skill))
+                                push_interval=push_interval, **noise)  # fmt: skip
+        self.privileged_velocity = bool(privileged_velocity)
+        self.expert = GaitExpert(skill, trained_params(skill), privileged=self.privileged_velocity)
         self.residual_scale = _check_scale(residual_scale)
         if not (isinstance(tracking_weight, (int, float)) and tracking_weight > 0):
             raise ValueError(
@@ -135,8 +142,16 @@ class ResidualTrainEnv(VecEnv):
         self._feat = residual_input(self.expert, self.history, self._obs, self._base)
         return self._feat
 
+    def _with_velocity(self, obs: dict, info: dict | None) -> dict:
+        """``obs`` with the true base velocity a privileged generator reads (zeros: just reset)."""
+        if not self.privileged_velocity:
+            return obs
+        vel = np.zeros((self.num_envs, 3)) if info is None else np.asarray(info["base_lin_vel"], dtype=np.float64)
+        return {**obs, PRIVILEGED_VELOCITY: vel}
+
     def reset(self):
         obs, _ = self.env.reset(seed=self.seed_base)
+        obs = self._with_velocity(obs, None)
         self.seed_base += 1
         self.expert.reset(self.num_envs)
         self.history.reset(self.num_envs)
@@ -154,6 +169,7 @@ class ResidualTrainEnv(VecEnv):
         command = self._obs["goal"].astype(np.float64)
         action = np.clip(self._base + self.residual_scale * res, -1.0, 1.0)
         obs, _, term, trunc, info = self.env.step(action)
+        obs = self._with_velocity(obs, info)
         rew = reward(
             self.skill, command, info, stance, res, self._last_res, term, self.tracking_weight, self.contact_weight
         )
@@ -173,6 +189,7 @@ class ResidualTrainEnv(VecEnv):
             # Reset the finished robots on the spot; the expert's clock for the others must
             # not advance twice, so their state is put back after the second act().
             fresh, _ = self.env.reset(options={"reset_mask": done})
+            fresh = self._with_velocity(fresh, None)
             merged = {k: np.where(done[:, None], fresh[k], self._obs[k]) for k in obs}
             if self.estimator is not None:
                 merged["robot_io"][idx, :3] = self.estimator.restart(fresh, idx)
@@ -219,7 +236,11 @@ N_STEPS = 32
 #: keeps, with the value a checkpoint written before the entry existed was trained at.
 RECIPE_DEFAULTS = {"residual_scale": RESIDUAL_SCALE, "gamma": GAMMA, "tracking_weight": TRACKING_WEIGHT,
                    "contact_weight": CONTACT_WEIGHT, "history": HISTORY, "estimator": None,
-                   "estimator_path": None}  # fmt: skip
+                   "estimator_path": None, "sensor_noise_scale": None, "privileged_velocity": False}  # fmt: skip
+#: The recipe's entries that are recorded only when they differ from their default (so the
+#: files of a run without them are those made before the options existed); a resumed run
+#: must be given the checkpoint's.
+_BY_ABSENCE = ("sensor_noise_scale", "privileged_velocity")
 
 
 def _check_history(history) -> int:
@@ -233,6 +254,15 @@ def _check_history(history) -> int:
 def _check_scale(scale) -> float:
     if not valid_scale(scale):
         raise ValueError(f"residual_scale must be in (0, 1] action units, got {scale!r}")
+    return float(scale)
+
+
+def _check_noise(scale) -> float | None:
+    if scale is None:
+        return None
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 <= scale <= 10.0:
+        raise ValueError(f"sensor_noise_scale must be a number from 0 (exact readings) to 10, or None (the "
+                         f"randomization preset's), got {scale!r}")  # fmt: skip
     return float(scale)
 
 
@@ -287,7 +317,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           init_from: Path | None = None, critic_warmup: int = 131_072,
           residual_scale: float = RESIDUAL_SCALE, gamma: float = GAMMA,
           tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
-          history: int = HISTORY, estimator: Path | None = None, label: str | None = None) -> dict:  # fmt: skip
+          history: int = HISTORY, estimator: Path | None = None, sensor_noise_scale: float | None = None,
+          privileged_velocity: bool = False, label: str | None = None) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -314,6 +345,15 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     be that one). A resumed run keeps its checkpoint's estimator and checks the file's
     sha256.
 
+    ``sensor_noise_scale``: a factor on the sensor noise of the training robots in place
+    of the preset's (0: exact readings, a teacher for :mod:`~gym_legged.go1.distill`);
+    ``None``, the default, keeps the preset's. A resumed run must be given its checkpoint's.
+
+    ``privileged_velocity``: the generator takes the simulator's true base velocity in place
+    of its estimate (a teacher, which only :mod:`~gym_legged.go1.distill` and the
+    evaluation can feed; the file records ``meta["privileged_velocity"]``). A resumed run
+    must be given its checkpoint's. A warm start may come from either kind.
+
     ``label`` names the run on the progress bar (default: the skill).
     """
     import torch
@@ -328,6 +368,9 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     if not 0.0 < gamma < 1.0:
         raise ValueError(f"gamma (PPO's discount) must be in (0, 1), got {gamma!r}; the default is {GAMMA}")
     _check_history(history)
+    sensor_noise_scale = _check_noise(sensor_noise_scale)
+    if not isinstance(privileged_velocity, bool):
+        raise ValueError(f"privileged_velocity must be True or False, got {privileged_velocity!r}")
     torch.set_num_threads(threads or 1)
     ckpt = Path(work_dir) / skill
     model_file, norm_file, log_file = ckpt / "model.zip", ckpt / "vecnormalize.pkl", ckpt / "log.jsonl"
@@ -367,14 +410,25 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     recipe = {"residual_scale": residual_scale, "gamma": gamma, "tracking_weight": tracking_weight,
               "contact_weight": contact_weight, "history": history,
               "estimator": None if est is None else est.record(estimator),
-              "estimator_path": None if est is None else str(estimator)}  # fmt: skip
+              "estimator_path": None if est is None else str(estimator),
+              "sensor_noise_scale": sensor_noise_scale, "privileged_velocity": privileged_velocity}  # fmt: skip
+    for key in _BY_ABSENCE:
+        was = saved.get(key, RECIPE_DEFAULTS[key])
+        if resuming and was != recipe[key]:
+            raise ValueError(f"{ckpt} was trained with {key} {was!r}, not {recipe[key]!r}; resume with the same "
+                             f"(default {RECIPE_DEFAULTS[key]!r}) or start a new --work-dir")  # fmt: skip
     if resuming:  # the checkpoint's recipe; an entry older checkpoints lack was trained at its default
         recipe = {k: saved.get(k, default) for k, default in RECIPE_DEFAULTS.items()}
+    for key in _BY_ABSENCE:  # the default is recorded by its absence, as before the option
+        if recipe[key] == RECIPE_DEFAULTS[key]:
+            del recipe[key]
     gamma = recipe["gamma"]
     env = ResidualTrainEnv(skill, num_envs=num_envs, randomization=randomization, seed=seed, num_threads=threads,
                            push_interval=push_interval, residual_scale=recipe["residual_scale"],
                            tracking_weight=recipe["tracking_weight"], contact_weight=recipe["contact_weight"],
-                           history=recipe["history"], estimator=est)  # fmt: skip
+                           history=recipe["history"], estimator=est,
+                           sensor_noise_scale=recipe.get("sensor_noise_scale"),
+                           privileged_velocity=recipe.get("privileged_velocity", False))  # fmt: skip
     recipe["residual_scale"] = residual_scale = env.residual_scale
     if resuming:
         venv = VecNormalize.load(str(norm_file), env)
