@@ -139,7 +139,7 @@ def _distill_expert(args: argparse.Namespace) -> int:
         result = distill(skill, Path(args.work_dir), out_dir=Path(args.residual_dir), teacher=teachers[skill],
                          history=args.history, rounds=args.rounds, num_envs=args.robots,
                          round_s=args.round_seconds, grad_steps=args.grad_steps, seed=args.seed,
-                         residual_scale=args.residual_scale,
+                         residual_scale=args.residual_scale, push_velocity=args.push_velocity,
                          threads=args.threads, device=args.device)  # fmt: skip
         print(f"{skill}: {result['rounds']} rounds, {result['seconds_this_run']:.0f} s this run -> {result['out']}")
     return 0
@@ -173,7 +173,7 @@ _RECIPE_FLAGS = {"steps": "--steps", "seed": "--seed", "robots_rl": "--robots-rl
                  "tracking_weight": "--tracking-weight", "contact_weight": "--contact-weight",
                  "history": "--history", "estimator": "--estimator", "init_from": "--init-from",
                  "sensor_noise_scale": "--sensor-noise-scale",
-                 "privileged_velocity": "--privileged-velocity"}  # fmt: skip
+                 "privileged_velocity": "--privileged-velocity", "velocity_noise": "--velocity-noise"}  # fmt: skip
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -232,7 +232,8 @@ def _train_experts(args: argparse.Namespace) -> int:
                                     contact_weight=args.contact_weight, history=args.history,
                                     estimator=_estimator_file(args.estimator, skill),
                                     sensor_noise_scale=args.sensor_noise_scale,
-                                    privileged_velocity=args.privileged_velocity)  # fmt: skip
+                                    privileged_velocity=args.privileged_velocity,
+                                    velocity_noise=args.velocity_noise)  # fmt: skip
             print(f"{skill}: {result['steps']:,} env steps, {result['seconds_this_run']:.0f} s this run -> "
                   f"{result['out']}")  # fmt: skip
         return 0
@@ -377,6 +378,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--privileged-velocity", action="store_true",
                     help="residual: the generator takes the simulator's true base velocity in place of its estimate: "
                     "a teacher for distill-expert, not a deployable expert")  # fmt: skip
+    tr.add_argument("--velocity-noise", type=float, default=None, metavar="M_S",
+                    help="residual: with --privileged-velocity, an error of this rms (m/s, each planar axis, "
+                    "correlated over 0.2 s) on the velocity the training robots see, so that the teacher does "
+                    "not lean on a precision its student's sensors cannot give; a resumed run needs its "
+                    "checkpoint's")  # fmt: skip
     tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "
@@ -429,6 +435,8 @@ def build_parser() -> argparse.ArgumentParser:
     di.add_argument("--grad-steps", type=int, default=400, help="Adam steps after each round (default 400)")
     di.add_argument("--residual-scale", type=float, default=None, help="the student's range in action units "
                     "(default: the teacher's)")  # fmt: skip
+    di.add_argument("--push-velocity", type=float, default=None, metavar="M_S", help="the largest planar velocity "
+                    "a push gives the round's robots, every 2 s (default: the shifted preset's, 0.6 m/s)")  # fmt: skip
     di.add_argument("--seed", type=int, default=0)
     di.add_argument("--threads", type=int, default=None, help="physics and torch threads (default: all cores)")
     di.add_argument("--device", default="cpu", help="torch device of the student's updates (cpu, cuda)")

@@ -123,6 +123,25 @@ def test_distill_is_deterministic(tmp_path):
     assert one.keys() == two.keys() and all(np.array_equal(one[k], two[k]) for k in one)
 
 
+def test_distill_pushes_as_hard_as_asked_and_records_it(tmp_path, monkeypatch):
+    made = []
+    make_vec = gym.make_vec
+    monkeypatch.setattr(gym, "make_vec", lambda *a, **kw: (made.append(kw), make_vec(*a, **kw))[1])
+    work, out = tmp_path / "w", tmp_path / "r"
+    distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=1, push_velocity=1.2, **TINY)
+    assert made[-1]["push_velocity"] == 1.2 and made[-1]["push_interval"] == 2.0
+    assert load_residual(out / "turn_right.npz").meta["push_velocity"] == 1.2
+    with pytest.raises(ValueError, match=r"push_velocity: 1.2 there, None now"):
+        distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=2, **TINY)
+    # by default the preset's pushes, recorded by their absence
+    distill("turn_right", tmp_path / "w2", tmp_path / "r2", teacher=TEACHER, history=2, rounds=1, **TINY)
+    assert made[-1]["push_velocity"] is None and made[-1]["randomization"] == "shifted"
+    assert "push_velocity" not in load_residual(tmp_path / "r2" / "turn_right.npz").meta
+    with pytest.raises(ValueError, match=r"push_velocity must be a number from 0 to 5 m/s"):
+        distill("turn_right", tmp_path / "w3", tmp_path / "r3", teacher=TEACHER, push_velocity=-1, **TINY)
+    assert not (tmp_path / "w3").exists()
+
+
 def test_distill_refuses_bad_teachers_and_settings(tmp_path):
     shipped = TEACHER
     assert load_residual(shipped).meta["residual_scale"] == 0.3
@@ -143,13 +162,14 @@ def test_distill_refuses_bad_teachers_and_settings(tmp_path):
 
 def test_cli_distill_expert(tmp_path, capsys):
     args = ["distill-expert", "--skills", "turn_right", "--teacher", str(TEACHER_DIR), "--history", "2",
-            "--residual-scale", "0.5",
+            "--residual-scale", "0.5", "--push-velocity", "0.8",
             "--rounds", "1", "--robots", "2", "--round-seconds", "0.1", "--grad-steps", "2",
             "--work-dir", str(tmp_path / "w"), "--residual-dir", str(tmp_path / "r")]  # fmt: skip
     assert main(args) == 0
     assert "turn_right: 1 rounds" in capsys.readouterr().out
     student = load_residual(tmp_path / "r" / "turn_right.npz")
     assert student.meta["history"] == 2 and student.meta["residual_scale"] == 0.5
+    assert student.meta["push_velocity"] == 0.8
     assert main(["distill-expert", "--skills", "turn_right", "--teacher", str(tmp_path / "nothing")]) == 2
     assert "no turn_right.npz there" in capsys.readouterr().err
     assert main(["distill-expert", "--skills", "walk"]) == 2

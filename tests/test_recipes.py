@@ -78,6 +78,12 @@ def test_reproduce_runs_the_chain_resumably_and_the_same_bits_twice(tmp_path):
     third = reproduce("turn_left", tmp_path / "w3", tmp_path / "o3", recipes=other, threads=1,
                       compare_with=tmp_path / "o1" / "turn_left.npz")  # fmt: skip
     assert third["identical"] == {"a": False}
+    # The teacher's options reach the run: the true velocity with an error on it.
+    teacher = load_recipes(_tiny(tmp_path, [{"name": "t", "stages": [128], "num_envs": 4, "privileged_velocity": True,
+                                             "velocity_noise": 0.05}], ["t"], "teacher.json"))  # fmt: skip
+    reproduce("turn_left", tmp_path / "w5", tmp_path / "o5", recipes=teacher, threads=1)
+    meta = ResidualMLP.load(tmp_path / "o5" / "turn_left.npz").meta
+    assert meta["privileged_velocity"] is True and meta["velocity_noise"] == 0.05
     # A folder that holds a run of other options is refused before anything trains.
     changed = load_recipes(_tiny(tmp_path, [{**runs[0], "gamma": 0.98}], ["a"], "changed.json"))
     with pytest.raises(ValueError, match=r"turn_left run 'a': .* holds a run with gamma 0.99 \(recipe: 0.98\)"):

@@ -366,11 +366,15 @@ def test_warm_start_copies_the_actor_holds_it_through_the_critic_warmup_and_reco
     assert ResidualMLP.load(tmp_path / "o3" / "turn_left.npz").meta["residual_scale"] == 0.45
     with pytest.raises(ValueError, match="residual_scale must be in"):
         train("turn_left", tmp_path / "w4", out_dir=out, steps=128, num_envs=4, threads=1, residual_scale=2.0)
-    # A residual of another shape cannot seed this recipe's actor.
-    odd = tmp_path / "odd.npz"
-    _tiny_mlp().save(odd)
-    with pytest.raises(ValueError, match="cannot warm-start from a residual with layers"):
-        train("trot", tmp_path / "w2", out_dir=out, steps=128, num_envs=4, threads=1, init_from=odd)
+    # The actor takes the warm start's hidden widths (a distilled student's are 256): here
+    # one layer of 16, copied and held as it is.
+    narrow = tmp_path / "narrow.npz"
+    _tiny_mlp().save(narrow)
+    train("trot", tmp_path / "w9", out_dir=tmp_path / "o9", steps=128, num_envs=4, threads=1, init_from=narrow,
+          critic_warmup=10**9)  # fmt: skip
+    held = ResidualMLP.load(tmp_path / "o9" / "trot.npz")
+    for a, b in zip(_tiny_mlp().weights + _tiny_mlp().biases, held.weights + held.biases):
+        np.testing.assert_array_equal(a, b)
     # An ensemble is not one actor to start from: refused before anything is written.
     ens = ResidualEnsemble([_tiny_mlp(seed=1), _tiny_mlp(seed=2)]).save(tmp_path / "ens.npz")
     with pytest.raises(ValueError, match="is an ensemble of 2 residuals, not a single one"):
@@ -471,3 +475,44 @@ def test_a_privileged_teacher_trains_on_the_true_velocity(tmp_path):
         train("trot", work, out_dir=out, steps=256, num_envs=4, threads=1)
     with pytest.raises(ValueError, match="privileged_velocity must be True or False, got 1"):
         train("trot", tmp_path / "w2", out_dir=out, steps=128, num_envs=4, threads=1, privileged_velocity=1)
+
+
+def test_a_privileged_teacher_may_train_on_a_velocity_with_a_correlated_error(tmp_path):
+    from gym_legged.go1.residual_train import VELOCITY_NOISE_TAU, ResidualTrainEnv, train
+
+    def errors(seed):
+        env = ResidualTrainEnv("trot", num_envs=64, num_threads=1, seed=seed, privileged_velocity=True,
+                               velocity_noise=0.1)  # fmt: skip
+        infos, step = [], env.env.step
+        env.env.step = lambda action: (lambda out: (infos.append(out[-1]), out)[1])(step(action))
+        env.reset()
+        err = []
+        for _ in range(60):
+            env.step_async(np.zeros((64, 12), np.float32))
+            env.step_wait()
+            err.append(env.expert.v_est - infos[-1]["base_lin_vel"][:, :2])
+        env.close()
+        return np.array(err)  # (steps, robots, 2)
+
+    err = errors(0)
+    assert 0.085 < np.sqrt(np.mean(err**2)) < 0.115  # the stationary rms, on each planar axis
+    assert 0.085 < np.sqrt(np.mean(err[..., 1] ** 2)) < 0.115
+    lag1 = np.mean(err[1:] * err[:-1]) / np.mean(err**2)
+    assert abs(lag1 - np.exp(-0.02 / VELOCITY_NOISE_TAU)) < 0.05  # correlated over VELOCITY_NOISE_TAU
+    np.testing.assert_array_equal(err, errors(0))  # drawn from the env's seed
+    assert not np.array_equal(err, errors(1))
+    work, out = tmp_path / "work", tmp_path / "out"
+    train("trot", work, out_dir=out, steps=128, num_envs=4, threads=1, privileged_velocity=True, velocity_noise=0.05)
+    assert ResidualMLP.load(out / "trot.npz").meta["velocity_noise"] == 0.05
+    with pytest.raises(ValueError, match="was trained with velocity_noise 0.05, not None"):
+        train("trot", work, out_dir=out, steps=256, num_envs=4, threads=1, privileged_velocity=True)
+    # none (or 0) is recorded by its absence; an error without the true velocity means nothing
+    train("trot", tmp_path / "w2", out_dir=tmp_path / "o2", steps=128, num_envs=4, threads=1,
+          privileged_velocity=True, velocity_noise=0)  # fmt: skip
+    assert "velocity_noise" not in ResidualMLP.load(tmp_path / "o2" / "trot.npz").meta
+    with pytest.raises(ValueError, match=r"give privileged_velocity=True \(--privileged-velocity\) with it"):
+        train("trot", tmp_path / "w3", out_dir=out, steps=128, num_envs=4, threads=1, velocity_noise=0.05)
+    with pytest.raises(ValueError, match="velocity_noise must be a number from 0 to 1 m/s"):
+        train("trot", tmp_path / "w3", out_dir=out, steps=128, num_envs=4, threads=1, privileged_velocity=True,
+              velocity_noise=-0.1)  # fmt: skip
+    assert not (tmp_path / "w3").exists()

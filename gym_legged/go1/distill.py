@@ -66,7 +66,7 @@ ROUNDS = 24
 
 #: A run's settings that a resumed run must share (its ``config.json``).
 _CONFIG = ("teacher_sha256", "history", "hidden", "num_envs", "round_s", "grad_steps", "batch_size", "lr", "seed",
-           "randomization", "push_interval", "residual_scale")  # fmt: skip
+           "randomization", "push_interval", "residual_scale", "push_velocity")  # fmt: skip
 
 
 def windows(feats: np.ndarray, t: np.ndarray, n: np.ndarray, history: int) -> np.ndarray:
@@ -132,13 +132,15 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
             history: int = HISTORY, rounds: int = ROUNDS, num_envs: int = 128, round_s: float = 10.0,
             grad_steps: int = 400, batch_size: int = 4096, hidden: int = 256, lr: float = 1e-3, seed: int = 0,
             randomization: str = "shifted", push_interval: float | None = 2.0, residual_scale: float | None = None,
-            threads: int | None = None, device: str = "cpu", label: str | None = None) -> dict:  # fmt: skip
+            push_velocity: float | None = None, threads: int | None = None, device: str = "cpu",
+            label: str | None = None) -> dict:  # fmt: skip
     """Distill ``teacher`` (a residual file; default ``TEACHER_DIR/<skill>.npz``) into a student.
 
     Writes ``out_dir/<skill>.npz``; see the module docstring. Per round: ``num_envs`` robots
     for ``round_s`` seconds, drawing their dynamics from ``randomization`` with a push every
-    ``push_interval`` seconds and commands from the skill's range (redrawn every 1-4 s), as
-    the residuals were trained; then ``grad_steps`` Adam steps on minibatches of
+    ``push_interval`` seconds (each of up to ``push_velocity`` m/s; default the preset's)
+    and commands from the skill's range (redrawn every 1-4 s), as the residuals were
+    trained; then ``grad_steps`` Adam steps on minibatches of
     ``batch_size`` drawn from all rounds so far, the learning rate going from ``lr`` down
     to 0.3 ``lr`` over the rounds. The student is a tanh MLP of two ``hidden``-wide layers,
     its range ``residual_scale`` action units (default the teacher's; a wider one lets it
@@ -161,6 +163,10 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
     if not round_s > 0:
         raise ValueError(f"round_s must be a positive number of seconds, got {round_s!r}")
+    if push_velocity is not None and (isinstance(push_velocity, bool) or not isinstance(push_velocity, (int, float))
+                                      or not 0.0 <= push_velocity <= 5.0):  # fmt: skip
+        raise ValueError(f"push_velocity must be a number from 0 to 5 m/s, or None (the randomization preset's), "
+                         f"got {push_velocity!r}")  # fmt: skip
     teacher_path = Path(teacher) if teacher is not None else residual_path(skill, TEACHER_DIR)
     out_path = residual_path(skill, out_dir)
     if out_path.resolve() == teacher_path.resolve():
@@ -194,6 +200,7 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
         "randomization": randomization,
         "push_interval": push_interval,
         "residual_scale": scale,
+        "push_velocity": None if push_velocity is None else float(push_velocity),  # a config without it: None
     }
     run = Path(work_dir) / skill
     config_file, ckpt_file = run / "config.json", run / "student.pt"
@@ -235,7 +242,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
     vx, vy, wz = SKILL_COMMAND_RANGES[skill]
     env = gym.make_vec("Go1Locomotion-v0", num_envs=num_envs, num_threads=threads, randomization=randomization,
                        vx_range=vx, vy_range=vy, wz_range=wz, command_resample_interval=(1.0, 4.0),
-                       max_episode_steps=steps + 1, push_interval=push_interval)  # fmt: skip
+                       max_episode_steps=steps + 1, push_interval=push_interval,
+                       push_velocity=config["push_velocity"])  # fmt: skip
     gen = GaitExpert(skill, teacher_expert.params)
     meta = {"skill": skill, "residual_scale": scale, "history": history,
             "gait_params": dataclasses.asdict(teacher_expert.params),
@@ -245,6 +253,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
                                "ensemble": isinstance(teacher_res, ResidualEnsemble)}}  # fmt: skip
     if teacher_expert.privileged:
         meta["distilled_from"]["privileged_velocity"] = True
+    if config["push_velocity"] is not None:  # recorded when set, as the preset's pushes were before the option
+        meta["push_velocity"] = config["push_velocity"]
 
     def student() -> ResidualMLP:
         lin = [m for m in net if isinstance(m, torch.nn.Linear)]

@@ -85,7 +85,11 @@ class ResidualTrainEnv(VecEnv):
     sensor history of ``history`` steps. ``sensor_noise_scale`` replaces the preset's
     sensor noise (0: exact readings); ``privileged_velocity`` runs the generator on the
     true base velocity (:data:`~gym_legged.go1.experts.PRIVILEGED_VELOCITY`): both make
-    a teacher for :mod:`~gym_legged.go1.distill`.
+    a teacher for :mod:`~gym_legged.go1.distill`. ``velocity_noise`` (m/s, with
+    ``privileged_velocity``) adds an error to that velocity, on each planar axis: a
+    stationary Ornstein-Uhlenbeck process of that rms and a correlation time of
+    :data:`VELOCITY_NOISE_TAU`, drawn per robot from the env's seed, so that the teacher
+    does not lean on a precision that a student's sensors cannot give.
     """
 
     def __init__(self, skill: str, num_envs: int = 128, randomization: str = "shifted", episode_s: float = 10.0,
@@ -93,7 +97,8 @@ class ResidualTrainEnv(VecEnv):
                  push_interval: float | None = 2.0, residual_scale: float = RESIDUAL_SCALE,
                  tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
                  history: int = HISTORY, estimator: GyroEstimator | None = None,
-                 sensor_noise_scale: float | None = None, privileged_velocity: bool = False) -> None:  # fmt: skip
+                 sensor_noise_scale: float | None = None, privileged_velocity: bool = False,
+                 velocity_noise: float | None = None) -> None:  # fmt: skip
         import gymnasium as gym
         from gymnasium import spaces
 
@@ -109,6 +114,9 @@ class ResidualTrainEnv(VecEnv):
                                 command_resample_interval=command_interval, max_episode_steps=self.steps,
                                 push_interval=push_interval, **noise)  # fmt: skip
         self.privileged_velocity = bool(privileged_velocity)
+        self.velocity_noise = _check_velocity_noise(velocity_noise, self.privileged_velocity)
+        self._vel_rng = None
+        self._vel_err = np.zeros((num_envs, 3))
         self.expert = GaitExpert(skill, trained_params(skill), privileged=self.privileged_velocity)
         self.residual_scale = _check_scale(residual_scale)
         if not (isinstance(tracking_weight, (int, float)) and tracking_weight > 0):
@@ -147,10 +155,18 @@ class ResidualTrainEnv(VecEnv):
         if not self.privileged_velocity:
             return obs
         vel = np.zeros((self.num_envs, 3)) if info is None else np.asarray(info["base_lin_vel"], dtype=np.float64)
+        if self.velocity_noise and info is not None:
+            rho = np.exp(-0.02 / VELOCITY_NOISE_TAU)  # per control step
+            kick = self._vel_rng.standard_normal((self.num_envs, 2))
+            self._vel_err[:, :2] = rho * self._vel_err[:, :2] + np.sqrt(1.0 - rho**2) * self.velocity_noise * kick
+            vel = vel + self._vel_err
         return {**obs, PRIVILEGED_VELOCITY: vel}
 
     def reset(self):
         obs, _ = self.env.reset(seed=self.seed_base)
+        if self.velocity_noise:  # the error process starts in its stationary law
+            self._vel_rng = np.random.default_rng([self.seed_base, 1])
+            self._vel_err[:, :2] = self.velocity_noise * self._vel_rng.standard_normal((self.num_envs, 2))
         obs = self._with_velocity(obs, None)
         self.seed_base += 1
         self.expert.reset(self.num_envs)
@@ -236,11 +252,15 @@ N_STEPS = 32
 #: keeps, with the value a checkpoint written before the entry existed was trained at.
 RECIPE_DEFAULTS = {"residual_scale": RESIDUAL_SCALE, "gamma": GAMMA, "tracking_weight": TRACKING_WEIGHT,
                    "contact_weight": CONTACT_WEIGHT, "history": HISTORY, "estimator": None,
-                   "estimator_path": None, "sensor_noise_scale": None, "privileged_velocity": False}  # fmt: skip
+                   "estimator_path": None, "sensor_noise_scale": None, "privileged_velocity": False,
+                   "velocity_noise": None}  # fmt: skip
 #: The recipe's entries that are recorded only when they differ from their default (so the
 #: files of a run without them are those made before the options existed); a resumed run
 #: must be given the checkpoint's.
-_BY_ABSENCE = ("sensor_noise_scale", "privileged_velocity")
+_BY_ABSENCE = ("sensor_noise_scale", "privileged_velocity", "velocity_noise")
+#: The correlation time (s) of ``velocity_noise``'s error: about that of the leg
+#: odometry's error, which the generator filters over a few steps.
+VELOCITY_NOISE_TAU = 0.2
 
 
 def _check_history(history) -> int:
@@ -264,6 +284,19 @@ def _check_noise(scale) -> float | None:
         raise ValueError(f"sensor_noise_scale must be a number from 0 (exact readings) to 10, or None (the "
                          f"randomization preset's), got {scale!r}")  # fmt: skip
     return float(scale)
+
+
+def _check_velocity_noise(noise, privileged: bool) -> float | None:
+    if noise is None:
+        return None
+    if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0.0 <= noise <= 1.0:
+        raise ValueError(f"velocity_noise must be a number from 0 to 1 m/s, or None (none), got {noise!r}")
+    if noise == 0:
+        return None
+    if not privileged:
+        raise ValueError("velocity_noise is an error on the true velocity a privileged teacher sees; give "
+                         "privileged_velocity=True (--privileged-velocity) with it")  # fmt: skip
+    return float(noise)
 
 
 def _set_actor_trainable(model, trainable: bool) -> None:
@@ -293,13 +326,8 @@ def _warm_start(model, venv, mlp: ResidualMLP, residual_scale: float, history: i
         weights[0] = np.insert(weights[0], [FEATURES] * pad, 0.0, axis=1)
         mean = np.insert(mean, [FEATURES] * pad, np.tile(mean[:SENSORS], new - old))
         var = np.insert(var, [FEATURES] * pad, np.tile(var[:SENSORS], new - old))
-    layers = sb3_actor_layers(model)
-    shapes = [tuple(m.weight.shape) for m in layers]
-    if shapes != [w.shape for w in weights]:
-        raise ValueError(
-            f"cannot warm-start from a residual with layers {[w.shape for w in weights]}; this recipe's "
-            f"actor has {shapes}"
-        )
+    layers = sb3_actor_layers(model)  # built with the residual's widths (train()), its inputs padded above
+    assert [tuple(m.weight.shape) for m in layers] == [w.shape for w in weights]
     ratio = float(mlp.meta.get("residual_scale", RESIDUAL_SCALE)) / residual_scale
     with torch.no_grad():
         for i, (m, w, b) in enumerate(zip(layers, weights, mlp.biases)):
@@ -318,7 +346,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           residual_scale: float = RESIDUAL_SCALE, gamma: float = GAMMA,
           tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
           history: int = HISTORY, estimator: Path | None = None, sensor_noise_scale: float | None = None,
-          privileged_velocity: bool = False, label: str | None = None) -> dict:  # fmt: skip
+          privileged_velocity: bool = False, velocity_noise: float | None = None,
+          label: str | None = None) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -328,7 +357,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     cores by default), and ``device="cuda"`` for PPO's network updates.
 
     ``init_from`` (a residual ``.npz``, e.g. the shipped one) warm-starts a new run: the
-    actor and the observation normalizer start from it, the critic from scratch, and the
+    actor (its hidden widths too: a distilled student's are wider) and the observation
+    normalizer start from it, the critic from scratch, and the
     actor is held fixed for the first ``critic_warmup`` env steps so that the untrained
     critic's advantages do not undo it. ``steps`` then counts this run's steps only; the
     written residual's ``meta`` records both (``steps`` in all, ``init_from``). Ignored
@@ -354,6 +384,11 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     evaluation can feed; the file records ``meta["privileged_velocity"]``). A resumed run
     must be given its checkpoint's. A warm start may come from either kind.
 
+    ``velocity_noise``: with ``privileged_velocity``, an error of this rms (m/s) on the
+    velocity the training robots' generator and residual see (:class:`ResidualTrainEnv`);
+    distillation and the evaluation feed the teacher the velocity as it is. Recorded when
+    set; a resumed run must be given its checkpoint's.
+
     ``label`` names the run on the progress bar (default: the skill).
     """
     import torch
@@ -371,6 +406,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     sensor_noise_scale = _check_noise(sensor_noise_scale)
     if not isinstance(privileged_velocity, bool):
         raise ValueError(f"privileged_velocity must be True or False, got {privileged_velocity!r}")
+    velocity_noise = _check_velocity_noise(velocity_noise, privileged_velocity)
     torch.set_num_threads(threads or 1)
     ckpt = Path(work_dir) / skill
     model_file, norm_file, log_file = ckpt / "model.zip", ckpt / "vecnormalize.pkl", ckpt / "log.jsonl"
@@ -411,7 +447,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
               "contact_weight": contact_weight, "history": history,
               "estimator": None if est is None else est.record(estimator),
               "estimator_path": None if est is None else str(estimator),
-              "sensor_noise_scale": sensor_noise_scale, "privileged_velocity": privileged_velocity}  # fmt: skip
+              "sensor_noise_scale": sensor_noise_scale, "privileged_velocity": privileged_velocity,
+              "velocity_noise": velocity_noise}  # fmt: skip
     for key in _BY_ABSENCE:
         was = saved.get(key, RECIPE_DEFAULTS[key])
         if resuming and was != recipe[key]:
@@ -428,7 +465,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
                            tracking_weight=recipe["tracking_weight"], contact_weight=recipe["contact_weight"],
                            history=recipe["history"], estimator=est,
                            sensor_noise_scale=recipe.get("sensor_noise_scale"),
-                           privileged_velocity=recipe.get("privileged_velocity", False))  # fmt: skip
+                           privileged_velocity=recipe.get("privileged_velocity", False),
+                           velocity_noise=recipe.get("velocity_noise"))  # fmt: skip
     recipe["residual_scale"] = residual_scale = env.residual_scale
     if resuming:
         venv = VecNormalize.load(str(norm_file), env)
@@ -438,10 +476,12 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         env.seed_base = seed + done_steps  # a resumed run draws new robots, not the first run's again
     else:
         venv = VecNormalize(env, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=gamma)
+        # the actor takes the warm start's hidden widths (a distilled student's are 256), else 128 x 2
+        pi = [128, 128] if init_mlp is None else [int(w.shape[0]) for w in init_mlp.weights[:-1]]
         model = PPO("MlpPolicy", venv, n_steps=N_STEPS, batch_size=min(1024, N_STEPS * num_envs), n_epochs=5,
                     learning_rate=3e-4, gamma=gamma, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
                     max_grad_norm=1.0, seed=seed, device=device,
-                    policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
+                    policy_kwargs={"net_arch": {"pi": pi, "vf": [256, 256]}, "log_std_init": -1.0,
                                    "activation_fn": torch.nn.Tanh})  # fmt: skip
         done_steps = 0
         recipe_file.write_text(json.dumps(recipe))
