@@ -182,6 +182,11 @@ def expert_description(skills: Sequence[str], residual_files: Mapping[str, str] 
     out = {}
     for s in skills:
         e = make_expert(s, residual_file=residual_files.get(s))
+        if getattr(e, "privileged", False):
+            raise ValueError(f"--residual {s}={residual_files.get(s)!r} is a privileged teacher (train-experts "
+                             f"--privileged-velocity): it runs on the simulator's true base velocity, which a "
+                             f"dataset's expert must not see; collect with its student (diffuseloco "
+                             f"distill-expert --teacher DIR)")  # fmt: skip
         out[s] = {
             "policy": f"{type(e).__module__}.{type(e).__name__}",
             "command_range": {

@@ -139,8 +139,8 @@ def _distill_expert(args: argparse.Namespace) -> int:
         result = distill(skill, Path(args.work_dir), out_dir=Path(args.residual_dir), teacher=teachers[skill],
                          history=args.history, rounds=args.rounds, num_envs=args.robots,
                          round_s=args.round_seconds, grad_steps=args.grad_steps, seed=args.seed,
-                         residual_scale=args.residual_scale, push_velocity=args.push_velocity,
-                         threads=args.threads, device=args.device)  # fmt: skip
+                         randomization=args.randomization, residual_scale=args.residual_scale,
+                         push_velocity=args.push_velocity, threads=args.threads, device=args.device)  # fmt: skip
         print(f"{skill}: {result['rounds']} rounds, {result['seconds_this_run']:.0f} s this run -> {result['out']}")
     return 0
 
@@ -318,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--num-envs", type=int, default=8, help="robots stepped together")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument(
-        "--randomization", default="dataset", help="randomization preset (none, dataset, friction_only, shifted)"
+        "--randomization", default="dataset", help="randomization preset (none, dataset, friction_only, shifted, wide)"
     )
     demo.add_argument("--expert-trials", type=int, default=8,
                       help="trials per task of the source experts' evaluation (0 skips it)")  # fmt: skip
@@ -435,8 +435,11 @@ def build_parser() -> argparse.ArgumentParser:
     di.add_argument("--grad-steps", type=int, default=400, help="Adam steps after each round (default 400)")
     di.add_argument("--residual-scale", type=float, default=None, help="the student's range in action units "
                     "(default: the teacher's)")  # fmt: skip
+    di.add_argument("--randomization", default="shifted", help="dynamics preset of the rounds' robots (default "
+                    "shifted, the evaluation's; wide reaches past its PD factors, mass and latency)")  # fmt: skip
     di.add_argument("--push-velocity", type=float, default=None, metavar="M_S", help="the largest planar velocity "
-                    "a push gives the round's robots, every 2 s (default: the shifted preset's, 0.6 m/s)")  # fmt: skip
+                    "a push gives the round's robots, every 2 s (default: the preset's, 0.6 m/s in shifted and "
+                    "wide)")  # fmt: skip
     di.add_argument("--seed", type=int, default=0)
     di.add_argument("--threads", type=int, default=None, help="physics and torch threads (default: all cores)")
     di.add_argument("--device", default="cpu", help="torch device of the student's updates (cpu, cuda)")
@@ -466,7 +469,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--policy", required=True,
                     help=f"policy spec: {', '.join(POLICY_SPECS)}, a checkpoint folder or an .onnx file; "
                     "expert:<skill>@SET or expert:mix@SET for another expert set (e.g. expert:mix@2026-12-15, "
-                    "the default policy's dataset's experts)")  # fmt: skip
+                    "the default policy's dataset's experts); expert:<skill>=FILE for a residual file that "
+                    "train-experts or distill-expert wrote")  # fmt: skip
     ev.add_argument("--env", default=DEFAULT_ENV, help=f"env id (default {DEFAULT_ENV})")
     ev.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                     help=f"tasks to run (default all): {' '.join(TASKS)}")  # fmt: skip

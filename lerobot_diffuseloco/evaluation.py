@@ -172,7 +172,8 @@ def parse_policy_spec(spec: str) -> tuple[str, str]:
     """Split and validate a policy spec without building the policy.
 
     Returns ``("stand", "")``, ``("expert", skill)``, ``("expert", "mix")`` (either with
-    ``"@SET"`` appended when the spec names an expert set), ``("gait", skill)``
+    ``"@SET"`` appended when the spec names an expert set), ``("expert", "skill=FILE")``
+    (the skill's generator with the residual file ``FILE``), ``("gait", skill)``
     (the expert's gait generator without its residual), ``("checkpoint", folder)``
     (``default``: the shipped checkpoint) or ``("onnx", file)``.
     Raises ValueError, listing the valid specs, for anything else.
@@ -181,6 +182,17 @@ def parse_policy_spec(spec: str) -> tuple[str, str]:
         raise ValueError(f"a policy spec must be a string, got {spec!r}; valid specs: {list(POLICY_SPECS)}")
     if spec == "stand":
         return "stand", ""
+    if spec.startswith("expert:") and "=" in spec:  # a residual file: its path may hold anything, even "@"
+        skill, _, file = spec.removeprefix("expert:").partition("=")
+        if skill not in SKILLS:
+            raise ValueError(
+                f"policy spec {spec!r}: expert:<skill>=FILE takes one of the skills {list(SKILLS)}, not {skill!r} "
+                f"(expert:mix draws among the shipped experts; it takes no file)"
+            )
+        if not file.endswith(".npz") or not Path(file).is_file():
+            raise ValueError(f"policy spec {spec!r}: no residual file {file!r}; give the .npz that diffuseloco "
+                             f"train-experts or distill-expert wrote (--residual-dir D: D/{skill}.npz)")  # fmt: skip
+        return "expert", f"{skill}={file}"
     if spec.startswith("expert:"):
         skill, at, expert_set = spec.removeprefix("expert:").partition("@")
         if skill != "mix" and skill not in SKILLS:
@@ -330,7 +342,10 @@ def make_policy(spec: str, env_id: str = DEFAULT_ENV) -> LocomotionPolicy:
     ``gait:<skill>``, a checkpoint folder or an exported ``.onnx`` file. ``expert:<skill>@SET``
     and ``expert:mix@SET`` take the residuals of a named expert set
     (:data:`gym_legged.go1.experts.EXPERT_SETS`, e.g. ``expert:mix@2026-12-15``, the experts
-    of the default policy's dataset) instead of the shipped ones.
+    of the default policy's dataset) instead of the shipped ones; ``expert:<skill>=FILE``
+    one residual file (``make_expert(skill, residual_file=FILE)``: one that ``train-experts``
+    or ``distill-expert`` wrote, a privileged teacher included, which the trials feed the
+    true velocity).
 
     ``expert:*`` and ``gait:*`` import :mod:`gym_legged.go1.experts` only after the spec is
     validated.
@@ -350,6 +365,11 @@ def make_policy(spec: str, env_id: str = DEFAULT_ENV) -> LocomotionPolicy:
         return RuntimePolicy(OnnxRuntimeBackend(arg, threads=1), name=f"onnx:{arg}")
     if env_id not in _EXPERT_ENVS:
         raise ValueError(f"source experts exist for {list(_EXPERT_ENVS)} only, not {env_id!r}")
+    if kind == "expert" and "=" in arg:
+        skill, _, file = arg.partition("=")
+        policy = _import_experts().make_expert(skill, residual_file=file)
+        policy.name = f"expert:{arg}"
+        return policy
     skill, _, expert_set = arg.partition("@")
     make_expert = functools.partial(_import_experts().make_expert, expert_set=expert_set or "shipped")
     if skill == "mix":

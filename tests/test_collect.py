@@ -406,7 +406,11 @@ def test_residual_override_is_rolled_out_and_recorded(tmp_path, capsys):
     # Bad --residual values are refused before anything is made.
     trot_file = residual_path("trot")
     fresh = tmp_path / "fresh"
+    teacher = load_residual(other)
+    teacher.meta["privileged_velocity"] = True  # a teacher's file, as train-experts --privileged-velocity marks it
+    teacher_file = teacher.save(tmp_path / "teacher" / "pace.npz")
     cases = [
+        (["--residual", f"pace={teacher_file}"], "is a privileged teacher (train-experts --privileged-velocity)"),
         (["--residual", "pace"], "--residual takes SKILL=NPZ"),
         (["--residual", f"gallop={other}"], "unknown skill 'gallop'"),
         (["--residual", f"pace={tmp_path / 'nope.npz'}"], "no such file"),

@@ -157,19 +157,21 @@ def test_distill_refuses_bad_teachers_and_settings(tmp_path):
         distill("turn_right", tmp_path / "w", tmp_path / "r", teacher=shipped, residual_scale=1.5, **TINY)
     with pytest.raises(ValueError, match="no teacher"):
         distill("turn_right", tmp_path / "w", tmp_path / "r", teacher=tmp_path / "none.npz", **TINY)
+    with pytest.raises(ValueError, match=r"must be one of \['dataset', .*'shifted', 'wide'\], got 'shiftd'"):
+        distill("turn_right", tmp_path / "w", tmp_path / "r", teacher=shipped, randomization="shiftd", **TINY)
     assert not (tmp_path / "w").exists() and not (tmp_path / "r").exists()  # nothing written
 
 
 def test_cli_distill_expert(tmp_path, capsys):
     args = ["distill-expert", "--skills", "turn_right", "--teacher", str(TEACHER_DIR), "--history", "2",
-            "--residual-scale", "0.5", "--push-velocity", "0.8",
+            "--residual-scale", "0.5", "--push-velocity", "0.8", "--randomization", "wide",
             "--rounds", "1", "--robots", "2", "--round-seconds", "0.1", "--grad-steps", "2",
             "--work-dir", str(tmp_path / "w"), "--residual-dir", str(tmp_path / "r")]  # fmt: skip
     assert main(args) == 0
     assert "turn_right: 1 rounds" in capsys.readouterr().out
     student = load_residual(tmp_path / "r" / "turn_right.npz")
     assert student.meta["history"] == 2 and student.meta["residual_scale"] == 0.5
-    assert student.meta["push_velocity"] == 0.8
+    assert student.meta["push_velocity"] == 0.8 and student.meta["randomization"] == "wide"
     assert main(["distill-expert", "--skills", "turn_right", "--teacher", str(tmp_path / "nothing")]) == 2
     assert "no turn_right.npz there" in capsys.readouterr().err
     assert main(["distill-expert", "--skills", "walk"]) == 2

@@ -426,3 +426,38 @@ def test_expert_set_specs_run_that_sets_residuals():
     assert {t: v["stability"] for t, v in r["tasks"].items()} == dict.fromkeys(r["tasks"], 100.0)
     with pytest.raises(ValueError, match=r"unknown expert set 'bogus' in policy spec 'expert:trot@bogus'; valid sets"):
         parse_policy_spec("expert:trot@bogus")
+
+
+def test_expert_file_specs_run_that_file(tmp_path, capsys):
+    """``expert:<skill>=FILE``: the file's residual drives the robots, in every worker; a privileged
+    teacher's file runs on the true velocity; bad files and skills are clear errors."""
+    from gym_legged.go1.distill import TEACHER_DIR
+    from gym_legged.go1.residual import load_residual
+
+    teacher = TEACHER_DIR / "turn_right.npz"
+    spec = f"expert:turn_right={teacher}"
+    assert parse_policy_spec(spec) == ("expert", f"turn_right={teacher}")
+    policy = make_policy(spec, "Go1Locomotion-v0")
+    assert policy.name == spec and policy.residual.digest == load_residual(teacher).digest
+    assert policy.residual.digest != make_policy("expert:turn_right").residual.digest  # not the shipped student
+    r = evaluate(spec, tasks=["turn_right"], trials=2, workers=2, **FAST)
+    assert r["policy"] == spec and r["tasks"]["turn_right"]["stability"] == 100.0
+
+    # A privileged teacher (its meta says so) runs on a privileged generator, fed the true velocity.
+    res = load_residual(teacher)
+    res.meta["privileged_velocity"] = True
+    priv = res.save(tmp_path / "priv" / "turn_right.npz")
+    teacher_policy = make_policy(f"expert:turn_right={priv}", "Go1Locomotion-v0")
+    assert teacher_policy.privileged and teacher_policy.expert.privileged
+    assert not run_trials(teacher_policy, "turn_right", 2, seed=0, settle_steps=5, measure_steps=5).fell.any()
+
+    with pytest.raises(ValueError, match=r"expert:<skill>=FILE takes one of the skills .*'mix'.*takes no file"):
+        parse_policy_spec(f"expert:mix={teacher}")
+    with pytest.raises(ValueError, match=r"takes one of the skills .*not 'walk'"):
+        parse_policy_spec(f"expert:walk={teacher}")
+    with pytest.raises(ValueError, match=r"no residual file '.*none.npz'; give the .npz that diffuseloco train"):
+        parse_policy_spec(f"expert:pace={tmp_path / 'none.npz'}")
+    with pytest.raises(ValueError, match=r"is a residual of 'turn_right', not of 'pace'"):
+        make_policy(f"expert:pace={teacher}", "Go1Locomotion-v0")
+    assert main(["eval", "--policy", f"expert:pace={tmp_path / 'none.npz'}", "--tasks", "forward_0.3"]) == 2
+    assert "no residual file" in capsys.readouterr().err

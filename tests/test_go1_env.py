@@ -1,5 +1,6 @@
 """Go1Locomotion-v0: the Gymnasium contract, physics checks, randomization, bad input."""
 
+import dataclasses
 import warnings
 
 import gymnasium as gym
@@ -388,7 +389,7 @@ def test_unknown_terrain_lists_the_allowed_ones():
         ({"obs_type": "image"}, r"obs_type must be one of \['dict', 'lerobot', 'flat'\]"),
         (
             {"randomization": "extreme"},
-            r"randomization must be one of \['dataset', 'friction_only', 'none', 'shifted'\]",
+            r"randomization must be one of \['dataset', 'friction_only', 'none', 'shifted', 'wide'\]",
         ),
         ({"reward_scales": {"speed": 1.0}}, r"reward_scales has unknown terms \['speed'\]; valid terms"),
         ({"fixed_command": (0.5, 0.0)}, "fixed_command must be three numbers"),
@@ -405,7 +406,7 @@ def test_unknown_keyword_lists_the_valid_ones():
 
 
 def test_presets_are_valid_and_distinct():
-    assert set(PRESETS) == {"none", "dataset", "friction_only", "shifted"}
+    assert set(PRESETS) == {"none", "dataset", "friction_only", "shifted", "wide"}
     assert PRESETS["none"] == DomainRandomization()
     fo = PRESETS["friction_only"]
     assert fo.friction_range == PRESETS["dataset"].friction_range and fo.added_mass_range == (0.0, 0.0)
@@ -413,3 +414,9 @@ def test_presets_are_valid_and_distinct():
         lo_d, hi_d = getattr(PRESETS["dataset"], field)
         lo_s, hi_s = getattr(PRESETS["shifted"], field)
         assert lo_s <= lo_d and hi_s >= hi_d and (hi_s - lo_s) > (hi_d - lo_d), field
+    shifted, wide = dataclasses.asdict(PRESETS["shifted"]), dataclasses.asdict(PRESETS["wide"])
+    wider = {k for k in shifted if k.endswith("_range") and wide[k] != shifted[k]}
+    assert wider == {"added_mass_range", "kp_factor_range", "kd_factor_range", "action_latency_range"}
+    for field in wider:  # strictly wider where it differs, the same elsewhere
+        assert wide[field][0] <= shifted[field][0] and wide[field][1] > shifted[field][1], field
+    assert {k: v for k, v in wide.items() if k not in wider} == {k: v for k, v in shifted.items() if k not in wider}

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from gym_legged.go1.experts import PRIVILEGED_VELOCITY, RESIDUAL_DIR, GaitExpert
+from gym_legged.go1.randomize import PRESETS
 from gym_legged.go1.residual import (
     FEATURES,
     SENSORS,
@@ -167,6 +168,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
                                       or not 0.0 <= push_velocity <= 5.0):  # fmt: skip
         raise ValueError(f"push_velocity must be a number from 0 to 5 m/s, or None (the randomization preset's), "
                          f"got {push_velocity!r}")  # fmt: skip
+    if not isinstance(randomization, str) or randomization not in PRESETS:  # a name, as config.json records it
+        raise ValueError(f"randomization must be one of {sorted(PRESETS)}, got {randomization!r}")
     teacher_path = Path(teacher) if teacher is not None else residual_path(skill, TEACHER_DIR)
     out_path = residual_path(skill, out_dir)
     if out_path.resolve() == teacher_path.resolve():

@@ -317,7 +317,10 @@ def make_expert(skill: str, residual: bool = True, residual_file: str | Path | N
     residual shipped before, from git), on the gait parameters it records it was trained on
     (its ``meta["gait_params"]``; the shipped ones where it records none); ValueError if it
     is missing, unreadable, trained for another skill, or records parameters this version's
-    gait does not have. ``expert_set`` (a name of :data:`EXPERT_SETS`) takes the residual
+    gait does not have. A privileged teacher's file (``meta["privileged_velocity"]``,
+    ``train-experts --privileged-velocity``) runs on a privileged generator, which needs the
+    true base velocity in ``obs["base_lin_vel"]`` (the evaluation feeds it; a deployed robot
+    has none). ``expert_set`` (a name of :data:`EXPERT_SETS`) takes the residual
     from that set, on the gait parameters it records, when no ``residual_file`` is given.
     """
     from gym_legged.go1.residual import ResidualExpert, load_residual, residual_path
@@ -350,4 +353,5 @@ def make_expert(skill: str, residual: bool = True, residual_file: str | Path | N
     else:
         fix = f"retrain it (diffuseloco train-experts --skills {skill})"
         params = gait_params(skill, recorded, repr(str(path)), fix)
-    return ResidualExpert(skill, loaded, GaitExpert(skill, params))
+    privileged = bool(loaded.meta.get("privileged_velocity", False))  # a teacher runs on the true velocity
+    return ResidualExpert(skill, loaded, GaitExpert(skill, params, privileged=privileged))

@@ -187,7 +187,7 @@ class Go1LocomotionEnv(MujocoEnv):
     | ``wz_range`` | (-0.6, 0.6) | yaw-rate command range (rad/s) |
     | ``fixed_command`` | None | ``(vx, vy, wz)`` held for the whole episode, no resampling |
     | ``command_resample_interval`` | (2.0, 6.0) | seconds between command draws, drawn uniformly |
-    | ``randomization`` | ``"none"`` | preset of ranges: ``"none"``, ``"dataset"``, ``"friction_only"``, ``"shifted"`` (``gym_legged.go1.randomize.PRESETS``), or a ``DomainRandomization`` |
+    | ``randomization`` | ``"none"`` | preset of ranges: ``"none"``, ``"dataset"``, ``"friction_only"``, ``"shifted"``, ``"wide"`` (``gym_legged.go1.randomize.PRESETS``), or a ``DomainRandomization`` |
     | ``friction_range`` | preset | ground and foot friction coefficient |
     | ``added_mass_range`` | preset | kg added to the trunk |
     | ``com_offset_range`` | preset | trunk centre-of-mass offset per axis (m) |

@@ -202,6 +202,17 @@ PRESETS: dict[str, DomainRandomization] = {
         push_velocity=0.6,
     ),
 }
+# Training past the shifted condition: its ranges, with the PD factors, the trunk's added mass
+# and the action latency widened beyond them, so that the evaluation's softest, heaviest and
+# slowest robots lie inside the training range rather than on its edge (``distill-expert
+# --randomization wide``).
+PRESETS["wide"] = dataclasses.replace(
+    PRESETS["shifted"],
+    added_mass_range=(-1.0, 2.0),
+    kp_factor_range=(0.65, 1.35),
+    kd_factor_range=(0.6, 1.4),
+    action_latency_range=(0.0, 0.02),
+)
 
 
 def resolve(randomization: str | DomainRandomization, overrides: dict) -> DomainRandomization:
