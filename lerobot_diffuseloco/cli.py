@@ -140,18 +140,19 @@ def _distill_expert(args: argparse.Namespace) -> int:
                          history=args.history, rounds=args.rounds, num_envs=args.robots,
                          round_s=args.round_seconds, grad_steps=args.grad_steps, seed=args.seed,
                          randomization=args.randomization, residual_scale=args.residual_scale,
-                         push_velocity=args.push_velocity, threads=args.threads, device=args.device)  # fmt: skip
+                         push_velocity=args.push_velocity, fall_weight=args.fall_weight, threads=args.threads,
+                         device=args.device)  # fmt: skip
         print(f"{skill}: {result['rounds']} rounds, {result['seconds_this_run']:.0f} s this run -> {result['out']}")
     return 0
 
 
 def _ensemble_residuals(args: argparse.Namespace) -> int:
-    from gym_legged.go1.residual import ResidualEnsemble, ResidualMLP, residual_path
+    from gym_legged.go1.residual import ResidualEnsemble, load_residual, residual_path
 
     out = Path(args.out)
     if args.unpack is not None:
-        if args.members:
-            raise ValueError("--unpack takes one ensemble file and no member files; pass one or the other")
+        if args.members or args.weights:
+            raise ValueError("--unpack takes one ensemble file and no member files or --weights; pass one or the other")
         ens = ResidualEnsemble.load(Path(args.unpack))
         for k, m in enumerate(ens.members):
             path = m.save(residual_path(ens.meta["skill"], out / f"m{k}"))
@@ -159,11 +160,22 @@ def _ensemble_residuals(args: argparse.Namespace) -> int:
         return 0
     if len(args.members) < 2:
         raise ValueError(f"an ensemble needs at least two residual files, got {len(args.members)}")
-    members = [ResidualMLP.load(Path(m)) for m in args.members]  # an ensemble file is refused: one level only
-    ens = ResidualEnsemble(members, sources=[str(m) for m in args.members])
+    if args.weights is not None and len(args.weights) != len(args.members):
+        raise ValueError(f"--weights needs one weight per residual file: {len(args.members)} files, "
+                         f"{len(args.weights)} weights")  # fmt: skip
+    file_weights = args.weights or [1.0] * len(args.members)
+    members, sources, weights = [], [], []
+    for f, w in zip(args.members, file_weights):  # an ensemble file joins as its members, sharing its weight
+        res = load_residual(Path(f))
+        parts = res.members if isinstance(res, ResidualEnsemble) else [res]
+        inner = res.weights if isinstance(res, ResidualEnsemble) and res.weights else [1 / len(parts)] * len(parts)
+        members += parts
+        sources += [str(f)] if len(parts) == 1 else [f"{f} member {k}" for k in range(len(parts))]
+        weights += [w * v for v in inner]
+    ens = ResidualEnsemble(members, sources=sources, weights=weights)
     ens.save(out)
-    print(f"{ens.meta.get('skill', '?')}: {len(members)} residuals ({', '.join(m.digest[:8] for m in members)}) "
-          f"-> {out}")  # fmt: skip
+    print(f"{ens.meta.get('skill', '?')}: {len(members)} residuals ({', '.join(m.digest[:8] for m in members)}"
+          f"{', weights ' + ' '.join(f'{w:.3f}' for w in ens.weights) if ens.weights else ''}) -> {out}")  # fmt: skip
     return 0
 
 
@@ -440,6 +452,8 @@ def build_parser() -> argparse.ArgumentParser:
     di.add_argument("--push-velocity", type=float, default=None, metavar="M_S", help="the largest planar velocity "
                     "a push gives the round's robots, every 2 s (default: the preset's, 0.6 m/s in shifted and "
                     "wide)")  # fmt: skip
+    di.add_argument("--fall-weight", type=float, default=1.0, metavar="W", help="draw the steps of a robot that "
+                    "fell in its round W times as often as the others' (default 1: every step alike)")  # fmt: skip
     di.add_argument("--seed", type=int, default=0)
     di.add_argument("--threads", type=int, default=None, help="physics and torch threads (default: all cores)")
     di.add_argument("--device", default="cpu", help="torch device of the student's updates (cpu, cuda)")
@@ -453,8 +467,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="several trained residuals of one skill in one file, their outputs averaged (docs/experts.md); "
         "--unpack writes an ensemble's members back out",
     )
-    en.add_argument("members", nargs="*", metavar="NPZ", help="two or more residual files of the same skill, scale "
-                    "and gait parameters (written by train-experts)")  # fmt: skip
+    en.add_argument("members", nargs="*", metavar="NPZ", help="two or more residual files of the same skill and "
+                    "gait parameters (written by train-experts, distill-expert or ensemble-residuals: an ensemble "
+                    "joins as its members); their ranges and sensor histories may differ")  # fmt: skip
+    en.add_argument("--weights", nargs="+", type=float, default=None, metavar="W", help="one weight per file "
+                    "(default: equal), an ensemble's shared among its members")  # fmt: skip
     en.add_argument("--out", required=True, help="the ensemble's file (e.g. gym_legged/go1/residuals/<skill>.npz); "
                     "with --unpack a folder: member k goes to OUT/m<k>/<skill>.npz, for --init-from")  # fmt: skip
     en.add_argument("--unpack", default=None, metavar="NPZ", help="an ensemble's file to write the members of")

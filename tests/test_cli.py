@@ -80,8 +80,16 @@ def test_ensemble_residuals_writes_one_file_of_its_members(tmp_path, capsys, shi
     second.save(pace)
     assert main(["ensemble-residuals", str(shipped), str(pace), "--out", str(tmp_path / "bad.npz")]) == 2
     assert "members differ in 'skill'" in capsys.readouterr().err and not (tmp_path / "bad.npz").exists()
-    assert main(["ensemble-residuals", str(out), str(other), "--out", str(tmp_path / "nested.npz")]) == 2
-    assert "is an ensemble of 2 residuals, not a single one" in capsys.readouterr().err
+    # An ensemble joins as its members, sharing its weight.
+    nested = tmp_path / "nested.npz"
+    assert main(["ensemble-residuals", str(out), str(other), "--weights", "1", "2", "--out", str(nested)]) == 0
+    assert "3 residuals" in capsys.readouterr().out
+    joined = load_residual(nested)
+    assert [m.digest for m in joined.members] == [m.digest for m in ens.members] + [ResidualMLP.load(other).digest]
+    assert joined.meta["weights"] == pytest.approx([1 / 6, 1 / 6, 2 / 3])
+    assert [m["file"] for m in joined.meta["members"]] == [f"{out} member 0", f"{out} member 1", str(other)]
+    assert main(["ensemble-residuals", str(out), str(other), "--weights", "1", "--out", str(tmp_path / "w.npz")]) == 2
+    assert "--weights needs one weight per residual file: 2 files, 1 weights" in capsys.readouterr().err
     # Unpacked, each member is a residual again, in the layout --init-from reads.
     assert main(["ensemble-residuals", "--unpack", str(out), "--out", str(tmp_path / "members")]) == 0
     assert "member 1" in capsys.readouterr().out

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import gym_legged  # noqa: F401
-from gym_legged.go1.distill import TEACHER_DIR, distill, windows
+from gym_legged.go1.distill import TEACHER_DIR, _draw, _round_data, distill, windows
 from gym_legged.go1.experts import GaitExpert, trained_params
 from gym_legged.go1.randomize import SENSOR_NOISE
 from gym_legged.go1.residual import (
@@ -142,6 +142,51 @@ def test_distill_pushes_as_hard_as_asked_and_records_it(tmp_path, monkeypatch):
     assert not (tmp_path / "w3").exists()
 
 
+def test_a_robot_that_fell_is_drawn_fall_weight_times_as_often():
+    alive = np.ones((10, 3), bool)
+    alive[5:, 1] = False  # robot 1 fell at step 5: 5 steps up, the others 10 each
+    feats, labels = np.zeros((10, 3, 2)), np.zeros((10, 3, 12))
+    rng = np.random.default_rng(0)
+
+    def share_of_robot_1(fall_weight, k=40_000):
+        data = [_round_data(feats, labels, alive, fall_weight), _round_data(feats, labels, np.ones((4, 3), bool), 5.0)]
+        hits = total = 0
+        for r, pick in _draw(data, k, rng):
+            assert pick.min() >= 0 and pick.max() < len(data[r][2])
+            hits += int((data[r][3][pick] == 1).sum()) if r == 0 else 0
+            total += len(pick)
+        assert total == k
+        return hits / k
+
+    assert _round_data(feats, labels, alive, 1.0)[4] is None  # every step alike, as before the option
+    assert _round_data(feats, labels, np.ones((4, 3), bool), 5.0)[4] is None  # nobody fell
+    # round 0: 25 steps up (robot 1's 5 of them), round 1: 12; uniform draws give robot 1 5 / 37
+    assert share_of_robot_1(1.0) == pytest.approx(5 / 37, abs=0.01)
+    assert share_of_robot_1(5.0) == pytest.approx(25 / 57, abs=0.01)  # its steps weigh 5: 25 of 20 + 25 + 12
+
+
+def test_distill_fall_weight_is_recorded_and_resumes_only_alike(tmp_path):
+    work, out = tmp_path / "w", tmp_path / "r"
+    distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=1, fall_weight=4, **TINY)
+    assert load_residual(out / "turn_right.npz").meta["fall_weight"] == 4.0
+    with pytest.raises(ValueError, match=r"fall_weight: 4.0 there, 1.0 now"):
+        distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=2, **TINY)
+    distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=2, fall_weight=4.0, **TINY)
+    # a work folder from before the option meant 1 by its absence
+    config = work / "turn_right" / "config.json"
+    saved = json.loads(config.read_text())
+    config.write_text(json.dumps({k: v for k, v in saved.items() if k != "fall_weight"}))
+    with pytest.raises(ValueError, match=r"fall_weight: 1.0 there, 4.0 now"):
+        distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=3, fall_weight=4, **TINY)
+    for bad in (0.5, 101, True, "2"):
+        with pytest.raises(ValueError, match=r"fall_weight must be a number from 1 \(every step alike\) to 100"):
+            distill("turn_right", tmp_path / "w2", tmp_path / "r2", teacher=TEACHER, fall_weight=bad, **TINY)
+    assert not (tmp_path / "w2").exists() and not (tmp_path / "r2").exists()
+    # the default records nothing
+    distill("turn_right", tmp_path / "w3", tmp_path / "r3", teacher=TEACHER, history=2, rounds=1, **TINY)
+    assert "fall_weight" not in load_residual(tmp_path / "r3" / "turn_right.npz").meta
+
+
 def test_distill_refuses_bad_teachers_and_settings(tmp_path):
     shipped = TEACHER
     assert load_residual(shipped).meta["residual_scale"] == 0.3
@@ -164,7 +209,7 @@ def test_distill_refuses_bad_teachers_and_settings(tmp_path):
 
 def test_cli_distill_expert(tmp_path, capsys):
     args = ["distill-expert", "--skills", "turn_right", "--teacher", str(TEACHER_DIR), "--history", "2",
-            "--residual-scale", "0.5", "--push-velocity", "0.8", "--randomization", "wide",
+            "--residual-scale", "0.5", "--push-velocity", "0.8", "--randomization", "wide", "--fall-weight", "3",
             "--rounds", "1", "--robots", "2", "--round-seconds", "0.1", "--grad-steps", "2",
             "--work-dir", str(tmp_path / "w"), "--residual-dir", str(tmp_path / "r")]  # fmt: skip
     assert main(args) == 0
@@ -172,6 +217,7 @@ def test_cli_distill_expert(tmp_path, capsys):
     student = load_residual(tmp_path / "r" / "turn_right.npz")
     assert student.meta["history"] == 2 and student.meta["residual_scale"] == 0.5
     assert student.meta["push_velocity"] == 0.8 and student.meta["randomization"] == "wide"
+    assert student.meta["fall_weight"] == 3.0
     assert main(["distill-expert", "--skills", "turn_right", "--teacher", str(tmp_path / "nothing")]) == 2
     assert "no turn_right.npz there" in capsys.readouterr().err
     assert main(["distill-expert", "--skills", "walk"]) == 2

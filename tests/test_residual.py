@@ -96,8 +96,9 @@ def test_ensemble_errors_name_the_problem(tmp_path):
         ResidualMLP.load(path)
     with pytest.raises(ValueError, match="an ensemble needs at least two ResidualMLP members, got 1"):
         ResidualEnsemble([a])
-    with pytest.raises(ValueError, match=r"members differ in 'residual_scale' \(\[0.3, 0.45\]\)"):
-        ResidualEnsemble([a, _tiny_mlp({"skill": "trot", "residual_scale": 0.45})])
+    for bad in ([1.0], [1.0, 0.0], [1.0, -2.0], [1.0, float("nan")], [True, 1.0]):
+        with pytest.raises(ValueError, match=r"weights must be 2 positive numbers, one per member"):
+            ResidualEnsemble([a, _tiny_mlp({"skill": "trot"}, seed=2)], weights=bad)
     with pytest.raises(ValueError, match="members differ in 'skill'"):
         ResidualEnsemble([a, _tiny_mlp({"skill": "pace"})])
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
@@ -208,8 +209,35 @@ def test_expert_with_a_sensor_history_feeds_the_residual_its_earlier_readings():
     twin.reset_envs(np.array([0]))
     np.testing.assert_allclose(policy.act(stream[2]), expected(stream[2], np.stack([io[2][0], io[1][1]])),
                                atol=1e-5)  # fmt: skip
-    with pytest.raises(ValueError, match="members differ in 'history'"):
-        ResidualEnsemble([mlp, _tiny_mlp()])
+    assert ResidualEnsemble([mlp, _tiny_mlp()]).meta["history"] == 2  # the longer history: see the next test
+
+
+def test_a_mixed_ensemble_averages_the_members_offsets_each_on_its_own_inputs(tmp_path):
+    """A PPO residual (range 0.3, this step's readings) beside a student (range 0.6, 3 steps), weighted 1 : 3."""
+    ppo = ResidualMLP.load(_tiny_mlp({"skill": "trot", "residual_scale": 0.3, "steps": 10}, seed=6).save(
+        tmp_path / "ppo.npz"))  # fmt: skip
+    student = ResidualMLP.load(_tiny_mlp({"skill": "trot", "residual_scale": 0.6, "history": 3}, seed=7).save(
+        tmp_path / "student.npz"))  # fmt: skip
+    ens = load_residual(ResidualEnsemble([ppo, student], weights=[1, 3]).save(tmp_path / "mix.npz"))
+    assert ens.meta["residual_scale"] == 0.6 and ens.meta["history"] == 3 and ens.meta["weights"] == [0.25, 0.75]
+    assert ens.mixed and ens.scales == [0.3, 0.6] and ens.histories == [1, 3]
+    experts = [ResidualExpert("trot", r) for r in (ens, ppo, student)]
+    gait = GaitExpert("trot", make_expert("trot", residual=False).params)
+    for e in (*experts, gait):
+        e.reset(2)
+    rng = np.random.default_rng(8)
+    for _ in range(4):  # the student's history fills: each member must see its own inputs
+        obs = _obs(2)
+        obs["robot_io"][:, :SENSORS] += rng.normal(scale=0.05, size=(2, SENSORS)).astype(np.float32)
+        a_mix, a_ppo, a_student = (e.act(obs) for e in experts)
+        base = gait.act(obs)
+        # generator + the weighted mean of the offsets (no member at its clip here)
+        assert np.abs(a_ppo).max() < 1 and np.abs(a_student).max() < 1
+        np.testing.assert_allclose(a_mix, base + 0.25 * (a_ppo - base) + 0.75 * (a_student - base), atol=1e-5)
+        assert not np.allclose(a_mix, a_student, atol=1e-3)
+    # equal weights are the plain mean, and are not recorded
+    same = ResidualEnsemble([ppo, _tiny_mlp({"skill": "trot", "residual_scale": 0.3}, seed=9)], weights=[2, 2])
+    assert same.weights is None and "weights" not in same.meta and not same.mixed
 
 
 def test_reward_ranks_tracking_above_standing_and_punishes_falls():

@@ -67,7 +67,9 @@ ROUNDS = 24
 
 #: A run's settings that a resumed run must share (its ``config.json``).
 _CONFIG = ("teacher_sha256", "history", "hidden", "num_envs", "round_s", "grad_steps", "batch_size", "lr", "seed",
-           "randomization", "push_interval", "residual_scale", "push_velocity")  # fmt: skip
+           "randomization", "push_interval", "residual_scale", "push_velocity", "fall_weight")  # fmt: skip
+#: What a ``config.json`` written before a setting existed meant by its absence.
+_CONFIG_ABSENT = {"push_velocity": None, "fall_weight": 1.0}
 
 
 def windows(feats: np.ndarray, t: np.ndarray, n: np.ndarray, history: int) -> np.ndarray:
@@ -123,6 +125,34 @@ def _rollout(env, teacher: ResidualExpert, gen: GaitExpert, scale: float, studen
     return feats, labels, alive, int((~up).sum())
 
 
+def _round_data(feats, labels, alive, fall_weight: float) -> tuple:
+    """A round's (features, labels, steps t, robots n, cdf): the (t, n) of every step a robot
+    was up, and the cumulative draw weights of those steps (``None``: all alike), a robot down
+    before the round's last step weighing ``fall_weight``."""
+    tt, nn = np.nonzero(alive)
+    fell = ~alive[-1]
+    if fall_weight == 1.0 or not fell.any():
+        return feats, labels, tt, nn, None
+    return feats, labels, tt, nn, np.cumsum(np.where(fell[nn], fall_weight, 1.0))
+
+
+def _draw(data: list[tuple], k: int, rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
+    """``k`` steps drawn from the rounds ``data`` (of :func:`_round_data`) by their weights:
+    (round, indices into its up steps) per round drawn from."""
+    sizes = np.array([len(d[2]) if d[4] is None else d[4][-1] for d in data], dtype=float)
+    which = rng.choice(len(data), size=k, p=sizes / sizes.sum())
+    out = []
+    for r in np.unique(which):
+        tt, cdf = data[r][2], data[r][4]
+        m = int((which == r).sum())
+        if cdf is None:
+            pick = rng.integers(0, len(tt), size=m)
+        else:
+            pick = np.minimum(np.searchsorted(cdf, rng.random(m) * cdf[-1], side="right"), len(tt) - 1)
+        out.append((int(r), pick))
+    return out
+
+
 def _save_round(path: Path, feats, labels, alive, falls: int) -> None:
     tmp = path.with_name(path.stem + ".tmp.npz")
     np.savez(tmp, feats=feats, labels=labels, alive=alive, falls=np.int64(falls))
@@ -133,8 +163,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
             history: int = HISTORY, rounds: int = ROUNDS, num_envs: int = 128, round_s: float = 10.0,
             grad_steps: int = 400, batch_size: int = 4096, hidden: int = 256, lr: float = 1e-3, seed: int = 0,
             randomization: str = "shifted", push_interval: float | None = 2.0, residual_scale: float | None = None,
-            push_velocity: float | None = None, threads: int | None = None, device: str = "cpu",
-            label: str | None = None) -> dict:  # fmt: skip
+            push_velocity: float | None = None, fall_weight: float = 1.0, threads: int | None = None,
+            device: str = "cpu", label: str | None = None) -> dict:  # fmt: skip
     """Distill ``teacher`` (a residual file; default ``TEACHER_DIR/<skill>.npz``) into a student.
 
     Writes ``out_dir/<skill>.npz``; see the module docstring. Per round: ``num_envs`` robots
@@ -143,7 +173,10 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
     and commands from the skill's range (redrawn every 1-4 s), as the residuals were
     trained; then ``grad_steps`` Adam steps on minibatches of
     ``batch_size`` drawn from all rounds so far, the learning rate going from ``lr`` down
-    to 0.3 ``lr`` over the rounds. The student is a tanh MLP of two ``hidden``-wide layers,
+    to 0.3 ``lr`` over the rounds. A robot that fell in its round has its steps drawn
+    ``fall_weight`` times as often as a robot that stayed up (1: every step alike), so that
+    the robots the student cannot yet hold up (the softest, heaviest, slowest) weigh more
+    than their share of the draws. The student is a tanh MLP of two ``hidden``-wide layers,
     its range ``residual_scale`` action units (default the teacher's; a wider one lets it
     make up for the generator's answer to the noise, which the teacher's range may not).
     Larger scale is a matter of arguments (``num_envs``, physics ``threads``, ``device``).
@@ -168,6 +201,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
                                       or not 0.0 <= push_velocity <= 5.0):  # fmt: skip
         raise ValueError(f"push_velocity must be a number from 0 to 5 m/s, or None (the randomization preset's), "
                          f"got {push_velocity!r}")  # fmt: skip
+    if isinstance(fall_weight, bool) or not isinstance(fall_weight, (int, float)) or not 1.0 <= fall_weight <= 100.0:
+        raise ValueError(f"fall_weight must be a number from 1 (every step alike) to 100, got {fall_weight!r}")
     if not isinstance(randomization, str) or randomization not in PRESETS:  # a name, as config.json records it
         raise ValueError(f"randomization must be one of {sorted(PRESETS)}, got {randomization!r}")
     teacher_path = Path(teacher) if teacher is not None else residual_path(skill, TEACHER_DIR)
@@ -203,15 +238,16 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
         "randomization": randomization,
         "push_interval": push_interval,
         "residual_scale": scale,
-        "push_velocity": None if push_velocity is None else float(push_velocity),  # a config without it: None
+        "push_velocity": None if push_velocity is None else float(push_velocity),
+        "fall_weight": float(fall_weight),
     }
     run = Path(work_dir) / skill
     config_file, ckpt_file = run / "config.json", run / "student.pt"
     if config_file.exists():
         saved = json.loads(config_file.read_text())
-        diff = [k for k in _CONFIG if saved.get(k) != config[k]]
+        diff = [k for k in _CONFIG if saved.get(k, _CONFIG_ABSENT.get(k)) != config[k]]
         if diff:
-            changes = ", ".join(f"{k}: {saved.get(k)!r} there, {config[k]!r} now" for k in diff)
+            changes = ", ".join(f"{k}: {saved.get(k, _CONFIG_ABSENT.get(k))!r} there, {config[k]!r} now" for k in diff)
             raise ValueError(
                 f"{run} holds a distillation with other settings ({changes}); rerun with its settings or start "
                 f"a new --work-dir"
@@ -239,7 +275,7 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
         if not f.exists():
             raise ValueError(f"{f} is missing, though {ckpt_file} was trained on it; start a new --work-dir")
         with np.load(f) as z:
-            data.append((z["feats"], z["labels"], *np.nonzero(z["alive"])))
+            data.append(_round_data(z["feats"], z["labels"], z["alive"], config["fall_weight"]))
 
     steps = max(1, round(round_s / 0.02))
     vx, vy, wz = SKILL_COMMAND_RANGES[skill]
@@ -258,23 +294,22 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
         meta["distilled_from"]["privileged_velocity"] = True
     if config["push_velocity"] is not None:  # recorded when set, as the preset's pushes were before the option
         meta["push_velocity"] = config["push_velocity"]
+    if config["fall_weight"] != 1.0:  # likewise
+        meta["fall_weight"] = config["fall_weight"]
 
     def student() -> ResidualMLP:
         lin = [m for m in net if isinstance(m, torch.nn.Linear)]
         w = [m.weight.detach().cpu().numpy().copy() for m in lin]
         b = [m.bias.detach().cpu().numpy().copy() for m in lin]
         return ResidualMLP(w, b, mean, np.maximum(std.astype(np.float64) ** 2 - 1e-8, 0.0), 10.0,
-                           meta | {"rounds": done, "samples": int(sum(len(tt) for _, _, tt, _ in data)),
+                           meta | {"rounds": done, "samples": int(sum(len(d[2]) for d in data)),
                                    "steps": int(teacher_res.meta.get("steps", 0)) + done * num_envs * steps,
                                    "distill_steps": done * num_envs * steps})  # fmt: skip
 
     def batch(gen_rng: np.random.Generator):
-        sizes = np.array([len(tt) for _, _, tt, _ in data], dtype=float)
-        which = gen_rng.choice(len(data), size=batch_size, p=sizes / sizes.sum())
         xs, ys = [], []
-        for r in np.unique(which):
-            feats, labels, tt, nn = data[r]
-            pick = gen_rng.integers(0, len(tt), size=int((which == r).sum()))
+        for r, pick in _draw(data, batch_size, gen_rng):
+            feats, labels, tt, nn, _ = data[r]
             xs.append(windows(feats, tt[pick], nn[pick], history))
             ys.append(labels[tt[pick], nn[pick]])
         return (torch.as_tensor(np.concatenate(xs), device=device), torch.as_tensor(np.concatenate(ys), device=device))
@@ -287,8 +322,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
         feats, labels, alive, fell = _rollout(env, teacher_expert, gen, scale, student() if done else None, history,
                                               steps, seed * 100_003 + done)  # fmt: skip
         _save_round(f, feats, labels, alive, fell)
-        tt, nn = np.nonzero(alive)
-        data.append((feats, labels, tt, nn))
+        data.append(_round_data(feats, labels, alive, config["fall_weight"]))
+        tt, nn = data[-1][2], data[-1][3]
         falls.append(fell)
         if mean is None:  # the input normalizer, from the teacher's round
             x = windows(feats, tt, nn, history)

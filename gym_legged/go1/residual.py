@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -290,29 +291,38 @@ def _save_npz(path: Path, arrays: dict[str, np.ndarray], meta: dict, **extra) ->
 
 
 class ResidualEnsemble:
-    """Several residuals of one skill, their outputs averaged.
+    """Several residuals of one skill, their actions averaged.
 
-    Each member is a :class:`ResidualMLP` (its output clipped to [-1, 1] as always);
-    the ensemble's output is their mean, so it stays in [-1, 1] and :class:`ResidualExpert`
-    takes it in place of a single residual. The members must share the skill, the
-    residual scale, the sensor history and the gait parameters they were trained on. Averaging members
-    trained apart smooths what each adds on its own to the sensor noise (see
-    docs/experts.md). ``meta`` holds the shared entries, ``steps`` (the members' env
-    steps, summed) and ``members`` (each one's file name, sha256 and ``meta``).
+    Each member is a :class:`ResidualMLP` (its output clipped to [-1, 1] as always). The
+    members must share the skill, the gait parameters, the gyro estimator and the kind of
+    generator (privileged or not) they were trained on; they may differ in residual scale
+    and sensor history (a PPO residual and a distilled student). The ensemble's range is
+    the largest member's, ``S = max s_k``, and its history the longest, ``H = max h_k``; its
+    output, for :class:`ResidualExpert`'s input of history H, is
+
+        sum_k w_k (s_k / S) member_k(input cut to history h_k)
+
+    so that the expert's action, generator + S * output, is the generator plus the
+    weighted mean of the members' offsets ``s_k * member_k``, and stays in [-1, 1].
+    ``weights`` default to equal (then, with one scale and one history, the plain mean of
+    the outputs, as before weights existed). Averaging members trained apart smooths what
+    each adds on its own to the sensor noise (see docs/experts.md). ``meta`` holds the
+    shared entries, ``residual_scale`` S, ``history`` H, ``steps`` (the members' env steps,
+    summed), ``weights`` (normalized to sum to 1; absent when equal) and ``members`` (each
+    one's file name, sha256 and ``meta``).
     """
 
     #: The entries the members must agree on, and the ensemble's meta repeats (with the
     #: value a member's meta without the entry stands for).
     SHARED = {
         "skill": None,
-        "residual_scale": RESIDUAL_SCALE,
-        "history": HISTORY,
         "gait_params": None,
         "estimator": None,
         "privileged_velocity": False,
     }
 
-    def __init__(self, members, meta: dict | None = None, sources: list[str] | None = None) -> None:
+    def __init__(self, members, meta: dict | None = None, sources: list[str] | None = None,
+                 weights: list[float] | None = None) -> None:  # fmt: skip
         members = list(members)
         if len(members) < 2 or not all(isinstance(m, ResidualMLP) for m in members):
             raise ValueError(f"an ensemble needs at least two ResidualMLP members, got {len(members)}")
@@ -321,22 +331,53 @@ class ResidualEnsemble:
             if any(v != values[0] for v in values[1:]):
                 raise ValueError(
                     f"the ensemble's members differ in {key!r} ({values}); every member must be trained for the "
-                    f"same skill, at the same residual scale, with the same sensor history and gyro estimator, "
-                    f"on the same gait parameters and the same kind of generator (privileged or not)"
+                    f"same skill, with the same gyro estimator, on the same gait parameters and the same kind of "
+                    f"generator (privileged or not)"
                 )
+        if weights is not None:
+            weights = list(weights)
+            if len(weights) != len(members) or not all(
+                isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w) and w > 0 for w in weights
+            ):
+                raise ValueError(f"an ensemble's weights must be {len(members)} positive numbers, one per member, "
+                                 f"got {weights!r}")  # fmt: skip
+            total = float(sum(weights))
+            weights = [float(w) / total for w in weights]
+            if all(w == weights[0] for w in weights):
+                weights = None  # equal: the plain mean
         self.members = members
+        self.scales = [float(m.meta.get("residual_scale", RESIDUAL_SCALE)) for m in members]
+        self.histories = [int(m.meta.get("history", HISTORY)) for m in members]
+        self.weights = weights
         first = members[0].meta
         self.meta = {k: first[k] for k in self.SHARED if k in first}
+        self.meta["residual_scale"] = max(self.scales)
+        self.meta["history"] = max(self.histories)
         self.meta["steps"] = int(sum(m.meta.get("steps", 0) for m in members))
+        if weights is not None:
+            self.meta["weights"] = weights
         sources = list(sources) if sources is not None else [None] * len(members)
         if len(sources) != len(members):
             raise ValueError(f"{len(sources)} sources for {len(members)} members")
         self.meta["members"] = [{"file": f, "sha256": m.digest, "meta": m.meta} for f, m in zip(sources, members)]
-        self.meta |= dict(meta or {})
+        self.meta |= {k: v for k, v in dict(meta or {}).items() if k not in ("residual_scale", "history", "weights")}
         self.digest: str | None = None
 
+    @property
+    def mixed(self) -> bool:
+        """Whether the members differ in scale or history, or weigh differently."""
+        return self.weights is not None or len(set(self.scales)) > 1 or len(set(self.histories)) > 1
+
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        return np.mean([m(x) for m in self.members], axis=0)
+        if not self.mixed:
+            return np.mean([m(x) for m in self.members], axis=0)
+        top, longest = self.meta["residual_scale"], self.meta["history"]
+        weights = self.weights or [1.0 / len(self.members)] * len(self.members)
+        out = 0.0
+        for m, w, s, h in zip(self.members, weights, self.scales, self.histories):
+            xm = x if h == longest else np.concatenate([x[:, :FEATURES], x[:, FEATURES + SENSORS * (longest - h) :]], 1)
+            out = out + (w * s / top) * m(xm)
+        return out
 
     def save(self, path: Path) -> Path:
         arrays = {}
@@ -364,7 +405,12 @@ class ResidualEnsemble:
                 f"{str(path)!r} is not a readable residual ensemble ({e}); rebuild it with diffuseloco "
                 f"ensemble-residuals"
             ) from e
-        ens = cls(members, {k: v for k, v in meta.items() if k != "members"}, [e.get("file") for e in entries])
+        ens = cls(
+            members,
+            {k: v for k, v in meta.items() if k != "members"},
+            [e.get("file") for e in entries],
+            weights=meta.get("weights"),
+        )
         ens.digest = hashlib.sha256(path.read_bytes()).hexdigest()
         return ens
 
