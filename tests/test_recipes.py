@@ -14,36 +14,21 @@ from gym_legged.go1.skills import SKILLS
 def test_each_shipped_recipe_is_the_chain_its_shipped_residual_records(skill):
     recipe = load_recipes()[skill]
     shipped = load_residual(RESIDUAL_DIR / f"{skill}.npz")
-    groups = []  # (the runs, the residual they make)
-    if "distill" in recipe:  # the chain made the teacher; the shipped file is its student (or holds it)
+    if "distill" in recipe:  # the chain made the teacher; the shipped file is its student
         teacher = load_residual(TEACHER_DIR / f"{skill}.npz")
-        groups.append((recipe["teacher"], teacher))
-        student = shipped
-        if recipe["join"] is not None:  # the shipped runs' ensemble, then the student
-            n = len(recipe["ship"])
-            assert isinstance(shipped, ResidualEnsemble) and len(shipped.members) == n + 1
-            assert shipped.weights == pytest.approx(
-                [1 / (n + recipe["join"])] * n + [recipe["join"] / (n + recipe["join"])]
-            )
-            student = shipped.members[-1]
-            groups.append((recipe["ship"], ResidualEnsemble(shipped.members[:-1])))
-        assert student.meta["distilled_from"]["sha256"] == teacher.digest
-        assert student.meta["rounds"] == recipe["distill"]["rounds"][-1]
+        assert shipped.meta["distilled_from"]["sha256"] == teacher.digest
+        assert shipped.meta["rounds"] == recipe["distill"]["rounds"][-1]
         for key, value in recipe["distill"].items():
             if value is not None and key != "rounds":  # None: the teacher's (residual_scale)
-                assert student.meta.get(key, value) == value, (key, student.meta.get(key), value)
-    else:
-        groups.append((recipe["ship"], shipped))
+                assert shipped.meta.get(key, value) == value, (key, shipped.meta.get(key), value)
+        shipped = teacher
+    members = shipped.members if isinstance(shipped, ResidualEnsemble) else [shipped]
+    assert len(members) == len(recipe["ship"])
     total = {}  # env steps from scratch to the end of each run
     for name, run in recipe["runs"].items():
         total[name] = run_steps(run) + (total[run["init_from"]] if run["init_from"] else 0)
     assert recipe_steps(recipe) == sum(run_steps(r) for r in recipe["runs"].values())
-    pairs = []
-    for names, made in groups:
-        members = made.members if isinstance(made, ResidualEnsemble) else [made]
-        assert len(members) == len(names)
-        pairs += zip(names, members)
-    for name, member in pairs:
+    for name, member in zip(recipe["ship"], members):
         run, meta = recipe["runs"][name], member.meta
         assert meta["steps"] == total[name], name
         for key, default in options().items():
@@ -175,44 +160,6 @@ def test_a_distill_entry_ships_the_student_of_the_chain(tmp_path):
                                               "distill": {"epochs": 3}}}))  # fmt: skip
     with pytest.raises(ValueError, match=r"turn_left distill: unknown key\(s\) \['epochs'\]; valid: \['batch_size'"):
         load_recipes(path)
-
-
-def test_a_distill_entry_may_teach_from_other_runs_and_join_the_student_to_the_shipped_ones(tmp_path):
-    b = {"name": "b", "init_from": "a", "stages": [128], "num_envs": 4, "seed": 1, "sensor_noise_scale": 0}
-    runs = [{"name": "a", "stages": [128], "num_envs": 4}, b]
-    distill = {"teacher": ["b"], "join": 2, "history": 2, "rounds": 1, "num_envs": 2, "round_s": 0.1,
-               "grad_steps": 2, "batch_size": 16, "hidden": 8, "residual_scale": 0.5}  # fmt: skip
-    path = tmp_path / "recipes.json"
-    path.write_text(json.dumps({"turn_left": {"runs": runs, "ship": ["a"], "distill": distill}}))
-    recipes = load_recipes(path)
-    assert recipes["turn_left"]["teacher"] == ["b"] and recipes["turn_left"]["join"] == 2.0
-    assert "teacher" not in recipes["turn_left"]["distill"] and "join" not in recipes["turn_left"]["distill"]
-    first = reproduce("turn_left", tmp_path / "w", tmp_path / "o", recipes=recipes, threads=1)
-    a = ResidualMLP.load(tmp_path / "w" / "turn_left" / "a" / "turn_left.npz")
-    b = ResidualMLP.load(tmp_path / "w" / "turn_left" / "b" / "turn_left.npz")
-    teacher = load_residual(tmp_path / "o" / "teachers" / "turn_left.npz")
-    assert isinstance(teacher, ResidualMLP) and teacher.arrays().keys() == b.arrays().keys()
-    assert all(np.array_equal(teacher.arrays()[k], b.arrays()[k]) for k in b.arrays())  # the teacher is run b
-    shipped = load_residual(tmp_path / "o" / "turn_left.npz")
-    assert isinstance(shipped, ResidualEnsemble) and len(shipped.members) == 2
-    assert shipped.weights == pytest.approx([1 / 3, 2 / 3]) and shipped.scales == [0.3, 0.5]
-    assert shipped.histories == [1, 2] and shipped.meta["residual_scale"] == 0.5
-    assert shipped.members[0].digest == a.digest  # run a, then the student of b
-    assert shipped.members[1].meta["distilled_from"]["sha256"] == teacher.digest
-    assert first["identical"] is None
-    # again in the same folders: nothing trains, and every part is the same bits
-    again = reproduce("turn_left", tmp_path / "w", tmp_path / "o2", recipes=recipes, threads=1,
-                      compare_with=tmp_path / "o" / "turn_left.npz")  # fmt: skip
-    assert again["identical"] == {"a": True, "b": True, "distill": True}
-    for bad, message in ((["c"], r"distill teacher: must list one or more distinct runs"),
-                         (["a", "a"], r"distill teacher: must list one or more distinct runs")):  # fmt: skip
-        path.write_text(json.dumps({"turn_left": {"runs": runs, "ship": ["a"], "distill": {"teacher": bad}}}))
-        with pytest.raises(ValueError, match=message):
-            load_recipes(path)
-    for bad in (0, -1, True, "1"):
-        path.write_text(json.dumps({"turn_left": {"runs": runs, "ship": ["a"], "distill": {"join": bad}}}))
-        with pytest.raises(ValueError, match=r"distill join: must be the student's weight, a positive number"):
-            load_recipes(path)
 
 
 def test_unknown_skill_unreadable_file_and_missing_recipe_are_refused(tmp_path):

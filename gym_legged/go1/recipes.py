@@ -27,14 +27,7 @@ runs then make the **teacher** (``RESIDUAL_DIR/teachers/<skill>.npz``), and the 
 is the student distilled from it (:func:`~gym_legged.go1.distill.distill`, its options
 :data:`DISTILL_OPTIONS`, each with distill()'s default when absent; ``rounds`` may be a
 list, a run extended by ``--rounds``, like a run's ``stages``, and :func:`load_recipes`
-gives it as one). Two more keys of that entry join the student to a PPO ensemble:
-
-* ``"teacher": [NAME, ...]``: the runs that make the teacher, in place of the shipped
-  runs;
-* ``"join": W``: the shipped file is then the shipped runs' ensemble with the student
-  beside it, of weight W against their 1 together (a
-  :class:`~gym_legged.go1.residual.ResidualEnsemble` of the runs' residuals and the
-  student, each run weighing 1 / len(ship)).
+gives it as one).
 
 ``diffuseloco train-experts --reproduce`` runs them (:func:`reproduce`): every run in its
 own folder, ``WORK/<skill>/<name>/``, resumable like any training run (a finished run only
@@ -88,8 +81,6 @@ _KEYS = {"name", "stages", "init_from", "note", *OPTION_NAMES}
 #: A skill's ``distill`` entry: the keywords of :func:`~gym_legged.go1.distill.distill` it may set.
 DISTILL_OPTIONS = ("history", "rounds", "num_envs", "round_s", "grad_steps", "batch_size", "hidden", "lr", "seed",
                    "randomization", "push_interval", "residual_scale", "push_velocity", "fall_weight")  # fmt: skip
-#: The keys of a skill's ``distill`` entry that are not distill() options.
-_DISTILL_KEYS = ("note", "teacher", "join")
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_.-]*$")
 
 
@@ -174,23 +165,10 @@ def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
             d = entry["distill"]
             if not isinstance(d, dict):
                 _fail(source, f"{skill} distill", f"must be an object of distill() options, got {d!r}")
-            unknown = sorted(set(d) - {*DISTILL_OPTIONS, *_DISTILL_KEYS})
+            unknown = sorted(set(d) - {*DISTILL_OPTIONS, "note"})
             if unknown:
-                _fail(source, f"{skill} distill", f"unknown key(s) {unknown}; valid: "
-                      f"{sorted({*DISTILL_OPTIONS, *_DISTILL_KEYS} - {'note'})}")  # fmt: skip
-            teacher = d.get("teacher", ship)
-            if (not isinstance(teacher, list) or not teacher or not all(t in runs for t in teacher)
-                    or len(set(teacher)) < len(teacher)):  # fmt: skip
-                _fail(source, f"{skill} distill teacher", f"must list one or more distinct runs of {list(runs)}, "
-                      f"got {teacher!r}")  # fmt: skip
-            join = d.get("join")
-            if join is not None and (isinstance(join, bool) or not isinstance(join, (int, float))
-                                     or not math.isfinite(join) or join <= 0):  # fmt: skip
-                _fail(source, f"{skill} distill join", f"must be the student's weight, a positive number, "
-                      f"got {join!r}")  # fmt: skip
-            out[skill]["teacher"] = list(teacher)
-            out[skill]["join"] = None if join is None else float(join)
-            opts = {**distill_options(), **{k: v for k, v in d.items() if k not in _DISTILL_KEYS}}
+                _fail(source, f"{skill} distill", f"unknown key(s) {unknown}; valid: {sorted(DISTILL_OPTIONS)}")
+            opts = {**distill_options(), **{k: v for k, v in d.items() if k != "note"}}
             rounds = opts["rounds"]
             opts["rounds"] = stages = rounds if isinstance(rounds, list) else [rounds]
             if not _increasing_counts(stages):
@@ -252,14 +230,11 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
     ``train_kwargs`` go to every :func:`~gym_legged.go1.residual_train.train` call (tests
     use ``checkpoint_every``).
 
-    A recipe with a ``distill`` entry writes the teacher runs' residual (default: the
-    shipped runs') to ``out_dir/teachers/<skill>.npz`` (compared with the ``teachers`` file
-    beside ``compare_with``), then distills it in ``work_dir/<skill>/distill/`` into
+    A recipe with a ``distill`` entry writes the shipped runs' residual to
+    ``out_dir/teachers/<skill>.npz`` (compared with the ``teachers`` file beside
+    ``compare_with``), then distills it in ``work_dir/<skill>/distill/`` into
     ``out_dir/<skill>.npz`` (compared with ``compare_with``); the report's ``identical``
-    then has a ``"distill"`` entry for the student. With ``join``, the student goes to
-    ``work_dir/<skill>/distill/student/`` and ``out_dir/<skill>.npz`` is the shipped runs'
-    ensemble with the student as its last member (each compared with its counterpart in
-    ``compare_with``).
+    then has a ``"distill"`` entry for the student.
     """
     from gym_legged.go1.residual_train import train
 
@@ -269,18 +244,15 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
         raise ValueError(f"no recipe for {skill} (recipes for: {sorted(recipes)})")
     recipe = recipes[skill]
     distilled = recipe.get("distill")
-    join = recipe.get("join") if distilled is not None else None
 
     def read(path):
         return _members(load_residual(path)) if path is not None and Path(path).is_file() else None
 
-    # what each made residual is compared with, read before anything is written
-    shipped_before = read(compare_with)
     if distilled is None:
-        before = shipped_before
-    else:  # the teacher runs make the teacher, compared with the one beside compare_with
+        before, student_before = read(compare_with), None
+    else:  # the shipped runs make the teacher, compared with the one beside compare_with
         teacher_file = Path(compare_with).parent / "teachers" / Path(compare_with).name if compare_with else None
-        before = read(teacher_file)
+        before, student_before = read(teacher_file), read(compare_with)
     start = time.perf_counter()
     files: dict[str, Path] = {}
     for name, run in recipe["runs"].items():  # refuse a folder holding another recipe's run before any training
@@ -298,52 +270,30 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
                   label=f"{skill}/{name}", **train_kwargs)  # fmt: skip
         files[name] = residual_path(skill, folder)
     final = residual_path(skill, out_dir)
-
-    def write(names: list[str], out: Path) -> list[ResidualMLP]:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        paths = [files[n] for n in names]
-        if len(paths) == 1:
-            tmp = out.with_name(out.stem + ".tmp.npz")
-            shutil.copyfile(paths[0], tmp)
-            tmp.replace(out)
-        else:
-            ResidualEnsemble([ResidualMLP.load(f) for f in paths], sources=[str(f) for f in paths]).save(out)
-        return _members(load_residual(out))
-
-    def compare(names: list[str], made: list[ResidualMLP], was: list[ResidualMLP] | None) -> dict[str, bool]:
-        if was is None:
-            return {}
-        return {n: len(was) == len(made) and _same_bits(made[i], was[i]) for i, n in enumerate(names)}
-
-    identical: dict[str, bool] = {}
-    if distilled is None:
-        identical = compare(recipe["ship"], write(recipe["ship"], final), before)
+    out = final if distilled is None else residual_path(skill, Path(out_dir) / "teachers")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    shipped = [files[n] for n in recipe["ship"]]
+    if len(shipped) == 1:
+        tmp = out.with_name(out.stem + ".tmp.npz")
+        shutil.copyfile(shipped[0], tmp)
+        tmp.replace(out)
     else:
+        ResidualEnsemble([ResidualMLP.load(f) for f in shipped], sources=[str(f) for f in shipped]).save(out)
+    made = _members(load_residual(out))
+    identical = None
+    if before is not None:
+        same_count = len(before) == len(made)
+        identical = {n: same_count and _same_bits(made[i], before[i]) for i, n in enumerate(recipe["ship"])}
+    if distilled is not None:
         from gym_legged.go1.distill import distill
 
-        teacher_out = residual_path(skill, Path(out_dir) / "teachers")
-        identical = compare(recipe["teacher"], write(recipe["teacher"], teacher_out), before)
-        student_dir = Path(out_dir) if join is None else Path(work_dir) / skill / "distill" / "student"
         for rounds in distilled["rounds"]:  # a run extended by --rounds: the learning rate's schedule is each call's
-            distill(skill, Path(work_dir) / skill / "distill", out_dir=student_dir, teacher=teacher_out,
-                    threads=threads, device=device, label=f"{skill}/distill",
-                    **{**distilled, "rounds": rounds})  # fmt: skip
-        student = ResidualMLP.load(residual_path(skill, student_dir))
-        if join is None:
-            student_before = shipped_before
-        else:  # the shipped runs' members, then the student, the last member
-            ship = [ResidualMLP.load(files[n]) for n in recipe["ship"]]
-            sources = [str(files[n]) for n in recipe["ship"]] + [str(residual_path(skill, student_dir))]
-            mix = ResidualEnsemble([*ship, student], sources=sources, weights=[1 / len(ship)] * len(ship) + [join])
-            mix.save(final)
-            made = _members(load_residual(final))
-            ship_same = compare(recipe["ship"], made[:-1], shipped_before[:-1] if shipped_before else None)
-            identical = {n: identical.get(n, True) and v for n, v in ship_same.items()} | {
-                n: v for n, v in identical.items() if n not in ship_same
-            }
-            student_before = shipped_before[-1:] if shipped_before else None
+            distill(skill, Path(work_dir) / skill / "distill", out_dir=out_dir, teacher=out, threads=threads,
+                    device=device, label=f"{skill}/distill", **{**distilled, "rounds": rounds})  # fmt: skip
         if student_before is not None:
-            identical["distill"] = len(student_before) == 1 and _same_bits(student, student_before[0])
-    identical = identical or None
+            student = _members(load_residual(final))
+            identical = dict(identical or {}) | {
+                "distill": len(student) == len(student_before) == 1 and _same_bits(student[0], student_before[0])
+            }
     return {"skill": skill, "out": str(final), "runs": len(recipe["runs"]), "steps": recipe_steps(recipe),
             "seconds": time.perf_counter() - start, "identical": identical}  # fmt: skip
