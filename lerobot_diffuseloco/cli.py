@@ -464,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     en = sub.add_parser(
         "ensemble-residuals",
-        help="several trained residuals of one skill in one file, their outputs averaged (docs/experts.md); "
+        help="several trained residuals of one skill in one file, their offsets averaged (docs/experts.md); "
         "--unpack writes an ensemble's members back out",
     )
     en.add_argument("members", nargs="*", metavar="NPZ", help="two or more residual files of the same skill and "
