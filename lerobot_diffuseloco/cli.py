@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -163,6 +164,8 @@ def _ensemble_residuals(args: argparse.Namespace) -> int:
     if args.weights is not None and len(args.weights) != len(args.members):
         raise ValueError(f"--weights needs one weight per residual file: {len(args.members)} files, "
                          f"{len(args.weights)} weights")  # fmt: skip
+    if args.weights is not None and not all(math.isfinite(w) and w > 0 for w in args.weights):
+        raise ValueError(f"--weights must be positive numbers, one per residual file, got {args.weights}")
     file_weights = args.weights or [1.0] * len(args.members)
     members, sources, weights = [], [], []
     for f, w in zip(args.members, file_weights):  # an ensemble file joins as its members, sharing its weight

@@ -90,6 +90,11 @@ def test_ensemble_residuals_writes_one_file_of_its_members(tmp_path, capsys, shi
     assert [m["file"] for m in joined.meta["members"]] == [f"{out} member 0", f"{out} member 1", str(other)]
     assert main(["ensemble-residuals", str(out), str(other), "--weights", "1", "--out", str(tmp_path / "w.npz")]) == 2
     assert "--weights needs one weight per residual file: 2 files, 1 weights" in capsys.readouterr().err
+    assert (
+        main(["ensemble-residuals", str(out), str(other), "--weights", "1", "0", "--out", str(tmp_path / "w.npz")]) == 2
+    )
+    assert "--weights must be positive numbers, one per residual file, got [1.0, 0.0]" in capsys.readouterr().err
+    assert not (tmp_path / "w.npz").exists()
     # Unpacked, each member is a residual again, in the layout --init-from reads.
     assert main(["ensemble-residuals", "--unpack", str(out), "--out", str(tmp_path / "members")]) == 0
     assert "member 1" in capsys.readouterr().out
