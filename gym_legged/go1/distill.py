@@ -245,9 +245,10 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
     config_file, ckpt_file = run / "config.json", run / "student.pt"
     if config_file.exists():
         saved = json.loads(config_file.read_text())
-        diff = [k for k in _CONFIG if saved.get(k, _CONFIG_ABSENT.get(k)) != config[k]]
+        saved = {k: saved.get(k, _CONFIG_ABSENT.get(k)) for k in _CONFIG}
+        diff = [k for k in _CONFIG if saved[k] != config[k]]
         if diff:
-            changes = ", ".join(f"{k}: {saved.get(k, _CONFIG_ABSENT.get(k))!r} there, {config[k]!r} now" for k in diff)
+            changes = ", ".join(f"{k}: {saved[k]!r} there, {config[k]!r} now" for k in diff)
             raise ValueError(
                 f"{run} holds a distillation with other settings ({changes}); rerun with its settings or start "
                 f"a new --work-dir"
