@@ -61,8 +61,11 @@ class GaitParams:
         attitude: stance-leg length change per rad of roll or pitch (m/rad).
         speed_integral: commanded-velocity correction per m of accumulated speed error (1/s).
         integral_limit: bound of the accumulated speed error (m).
-        velocity_scale: calibration of the leg-kinematics velocity estimate (measured:
-            the stance feet's apparent speed is about 80 % of the body's).
+        velocity_scale: calibration of the leg-kinematics velocity estimate, which
+            reads about 80 % of the body's speed: on the steps where the clock has no
+            foot in mid-stance (12 % of trot's, 14 % of pace's) the measurement is 0,
+            and the stance feet's own apparent speed is about 91-95 % of the body's
+            (docs/experts-log.md, twenty-ninth session).
         yaw_gain: proportional feedback of the yaw-rate error onto the commanded yaw rate.
         stance_gain, swing_gain: virtual PD gain, as a multiple of the env's Kp, in
             stance and in swing (the target is pushed past the desired angle).
