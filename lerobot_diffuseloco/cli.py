@@ -141,8 +141,9 @@ def _distill_expert(args: argparse.Namespace) -> int:
                          history=args.history, rounds=args.rounds, num_envs=args.robots,
                          round_s=args.round_seconds, grad_steps=args.grad_steps, seed=args.seed,
                          randomization=args.randomization, residual_scale=args.residual_scale,
-                         push_velocity=args.push_velocity, fall_weight=args.fall_weight, threads=args.threads,
-                         device=args.device)  # fmt: skip
+                         push_interval=args.push_interval, push_velocity=args.push_velocity,
+                         fall_weight=args.fall_weight, overrides=_parse_overrides(args.override),
+                         threads=args.threads, device=args.device)  # fmt: skip
         print(f"{skill}: {result['rounds']} rounds, {result['seconds_this_run']:.0f} s this run -> {result['out']}")
     return 0
 
@@ -453,8 +454,12 @@ def build_parser() -> argparse.ArgumentParser:
     di.add_argument("--randomization", default="shifted", help="dynamics preset of the rounds' robots (default "
                     "shifted, the evaluation's; wide reaches past its PD factors, mass and latency)")  # fmt: skip
     di.add_argument("--push-velocity", type=float, default=None, metavar="M_S", help="the largest planar velocity "
-                    "a push gives the round's robots, every 2 s (default: the preset's, 0.6 m/s in shifted and "
-                    "wide)")  # fmt: skip
+                    "a push gives the round's robots (default: the preset's, 0.6 m/s in shifted and wide)")  # fmt: skip
+    di.add_argument("--push-interval", type=float, default=2.0, metavar="S", help="seconds between the round's "
+                    "pushes (default 2; the evaluation's shifted condition: 5)")  # fmt: skip
+    di.add_argument("--override", nargs="+", default=None, metavar="KEY=VALUE", help="replace ranges of the "
+                    "preset for the rounds' robots, as eval --override does (e.g. kp_factor_range=0.7,0.85 "
+                    "added_mass_range=1,2): rounds on a corner of the dynamics")  # fmt: skip
     di.add_argument("--fall-weight", type=float, default=1.0, metavar="W", help="draw the steps of a robot that "
                     "fell in its round W times as often as the others' (default 1: every step alike)")  # fmt: skip
     di.add_argument("--seed", type=int, default=0)

@@ -143,19 +143,9 @@ def check_overrides(condition: str, overrides: Mapping[str, Any] | None) -> dict
     condition, e.g. ``{"sensor_noise_scale": 0}`` (exact sensors) or ``{"push_velocity": 0}``
     (no pushes). Returns them with ranges as tuples of floats.
     """
-    from gym_legged.go1.randomize import DomainRandomization, resolve
+    from gym_legged.go1.randomize import check_overrides as check
 
-    check_condition(condition)
-    if not overrides:
-        return {}
-    valid = DomainRandomization.fields_as_keywords()
-    unknown = sorted(k for k in overrides if k not in valid)
-    if unknown:
-        raise ValueError(f"unknown randomization override(s) {unknown}; valid keys: {list(valid)}")
-    if any(v is None for v in overrides.values()):
-        raise ValueError("an override needs a value (to turn pushes off, set push_velocity to 0)")
-    rand = resolve(CONDITIONS[condition], dict(overrides))  # the preset's own checks
-    return {k: getattr(rand, k) for k in overrides}
+    return check(CONDITIONS[check_condition(condition)], overrides)
 
 
 def condition_label(condition: str, overrides: Mapping[str, Any] | None) -> str:

@@ -142,6 +142,41 @@ def test_distill_pushes_as_hard_as_asked_and_records_it(tmp_path, monkeypatch):
     assert not (tmp_path / "w3").exists()
 
 
+def test_distill_rounds_on_overridden_ranges_record_them_and_resume_only_alike(tmp_path, monkeypatch):
+    made = []
+    make_vec = gym.make_vec
+    monkeypatch.setattr(gym, "make_vec", lambda *a, **kw: (made.append(kw), make_vec(*a, **kw))[1])
+    work, out = tmp_path / "w", tmp_path / "r"
+    corner = {"kp_factor_range": (0.75, 0.8), "added_mass_range": [1, 1.5]}
+    distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=1, overrides=corner, push_interval=1.0,
+            **TINY)  # fmt: skip
+    assert made[-1]["kp_factor_range"] == (0.75, 0.8) and made[-1]["added_mass_range"] == (1.0, 1.5)
+    assert made[-1]["push_interval"] == 1.0 and made[-1]["randomization"] == "shifted"
+    meta = load_residual(out / "turn_right.npz").meta
+    assert meta["randomization_overrides"] == {"kp_factor_range": [0.75, 0.8], "added_mass_range": [1.0, 1.5]}
+    assert meta["push_interval"] == 1.0
+    # the same ranges resume
+    distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=2, overrides=corner, push_interval=1, **TINY)
+    with pytest.raises(ValueError, match=r"overrides: \{'kp_factor_range': \[0.75, 0.8\], .*\} there, \{\} now"):
+        distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=3, push_interval=1.0, **TINY)
+    # a work folder from before the option meant none by its absence
+    config = work / "turn_right" / "config.json"
+    saved = json.loads(config.read_text())
+    config.write_text(json.dumps({k: v for k, v in saved.items() if k != "overrides"}))
+    distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=3, push_interval=1.0, **TINY)
+    assert "randomization_overrides" not in load_residual(out / "turn_right.npz").meta
+    bad = [({"kp_factor": (0.7, 0.8)}, r"override\(s\) \['kp_factor'\]; valid keys: .*'kp_factor_range'"),
+           ({"push_velocity": 1.0}, r"cannot be overridden here: set push_velocity \(--push-velocity\) instead"),
+           ({"kp_factor_range": (0.9, 0.8)}, r"kp_factor_range must be finite with low <= high"),
+           ({"sensor_noise_scale": None}, "an override needs a value")]  # fmt: skip
+    for overrides, message in bad:
+        with pytest.raises(ValueError, match=message):
+            distill("turn_right", tmp_path / "w2", tmp_path / "r2", teacher=TEACHER, overrides=overrides, **TINY)
+    with pytest.raises(ValueError, match=r"push_interval must be a positive number of seconds, or None"):
+        distill("turn_right", tmp_path / "w2", tmp_path / "r2", teacher=TEACHER, push_interval=0, **TINY)
+    assert not (tmp_path / "w2").exists() and not (tmp_path / "r2").exists()
+
+
 def test_a_robot_that_fell_is_drawn_fall_weight_times_as_often():
     alive = np.ones((10, 3), bool)
     alive[5:, 1] = False  # robot 1 fell at step 5: 5 steps up, the others 10 each
@@ -210,6 +245,7 @@ def test_distill_refuses_bad_teachers_and_settings(tmp_path):
 def test_cli_distill_expert(tmp_path, capsys):
     args = ["distill-expert", "--skills", "turn_right", "--teacher", str(TEACHER_DIR), "--history", "2",
             "--residual-scale", "0.5", "--push-velocity", "0.8", "--randomization", "wide", "--fall-weight", "3",
+            "--push-interval", "1.5", "--override", "kp_factor_range=0.7,0.8", "sensor_noise_scale=2",
             "--rounds", "1", "--robots", "2", "--round-seconds", "0.1", "--grad-steps", "2",
             "--work-dir", str(tmp_path / "w"), "--residual-dir", str(tmp_path / "r")]  # fmt: skip
     assert main(args) == 0
@@ -217,7 +253,8 @@ def test_cli_distill_expert(tmp_path, capsys):
     student = load_residual(tmp_path / "r" / "turn_right.npz")
     assert student.meta["history"] == 2 and student.meta["residual_scale"] == 0.5
     assert student.meta["push_velocity"] == 0.8 and student.meta["randomization"] == "wide"
-    assert student.meta["fall_weight"] == 3.0
+    assert student.meta["fall_weight"] == 3.0 and student.meta["push_interval"] == 1.5
+    assert student.meta["randomization_overrides"] == {"kp_factor_range": [0.7, 0.8], "sensor_noise_scale": 2.0}
     assert main(["distill-expert", "--skills", "turn_right", "--teacher", str(tmp_path / "nothing")]) == 2
     assert "no turn_right.npz there" in capsys.readouterr().err
     assert main(["distill-expert", "--skills", "walk"]) == 2

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from gym_legged.go1.experts import PRIVILEGED_VELOCITY, RESIDUAL_DIR, GaitExpert
-from gym_legged.go1.randomize import PRESETS
+from gym_legged.go1.randomize import PRESETS, check_overrides
 from gym_legged.go1.residual import (
     FEATURES,
     SENSORS,
@@ -67,9 +67,12 @@ ROUNDS = 24
 
 #: A run's settings that a resumed run must share (its ``config.json``).
 _CONFIG = ("teacher_sha256", "history", "hidden", "num_envs", "round_s", "grad_steps", "batch_size", "lr", "seed",
-           "randomization", "push_interval", "residual_scale", "push_velocity", "fall_weight")  # fmt: skip
+           "randomization", "push_interval", "residual_scale", "push_velocity", "fall_weight",
+           "overrides")  # fmt: skip
 #: What a ``config.json`` written before a setting existed meant by its absence.
-_CONFIG_ABSENT = {"push_velocity": None, "fall_weight": 1.0}
+_CONFIG_ABSENT = {"push_velocity": None, "fall_weight": 1.0, "overrides": {}}
+#: The randomization keys that ``distill`` sets by its own arguments, not by ``overrides``.
+_RESERVED = {"push_interval": "push_interval (--push-interval)", "push_velocity": "push_velocity (--push-velocity)"}
 
 
 def windows(feats: np.ndarray, t: np.ndarray, n: np.ndarray, history: int) -> np.ndarray:
@@ -163,8 +166,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
             history: int = HISTORY, rounds: int = ROUNDS, num_envs: int = 128, round_s: float = 10.0,
             grad_steps: int = 400, batch_size: int = 4096, hidden: int = 256, lr: float = 1e-3, seed: int = 0,
             randomization: str = "shifted", push_interval: float | None = 2.0, residual_scale: float | None = None,
-            push_velocity: float | None = None, fall_weight: float = 1.0, threads: int | None = None,
-            device: str = "cpu", label: str | None = None) -> dict:  # fmt: skip
+            push_velocity: float | None = None, fall_weight: float = 1.0, overrides: dict | None = None,
+            threads: int | None = None, device: str = "cpu", label: str | None = None) -> dict:  # fmt: skip
     """Distill ``teacher`` (a residual file; default ``TEACHER_DIR/<skill>.npz``) into a student.
 
     Writes ``out_dir/<skill>.npz``; see the module docstring. Per round: ``num_envs`` robots
@@ -176,7 +179,10 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
     to 0.3 ``lr`` over the rounds. A robot that fell in its round has its steps drawn
     ``fall_weight`` times as often as a robot that stayed up (1: every step alike), so that
     the robots the student cannot yet hold up (the softest, heaviest, slowest) weigh more
-    than their share of the draws. The student is a tanh MLP of two ``hidden``-wide layers,
+    than their share of the draws. ``overrides`` replace ranges of the preset for the rounds' robots
+    (:class:`~gym_legged.go1.randomize.DomainRandomization` keys, as ``eval --override`` takes
+    them, e.g. ``{"kp_factor_range": (0.7, 0.85)}``; not the pushes, which have their own
+    arguments): rounds on a corner of the dynamics. The student is a tanh MLP of two ``hidden``-wide layers,
     its range ``residual_scale`` action units (default the teacher's; a wider one lets it
     make up for the generator's answer to the noise, which the teacher's range may not).
     Larger scale is a matter of arguments (``num_envs``, physics ``threads``, ``device``).
@@ -205,6 +211,11 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
         raise ValueError(f"fall_weight must be a number from 1 (every step alike) to 100, got {fall_weight!r}")
     if not isinstance(randomization, str) or randomization not in PRESETS:  # a name, as config.json records it
         raise ValueError(f"randomization must be one of {sorted(PRESETS)}, got {randomization!r}")
+    if push_interval is not None and (isinstance(push_interval, bool) or not isinstance(push_interval, (int, float))
+                                      or not push_interval > 0):  # fmt: skip
+        raise ValueError(f"push_interval must be a positive number of seconds, or None (no pushes), got "
+                         f"{push_interval!r}")  # fmt: skip
+    overrides = check_overrides(randomization, overrides, _RESERVED)
     teacher_path = Path(teacher) if teacher is not None else residual_path(skill, TEACHER_DIR)
     out_path = residual_path(skill, out_dir)
     if out_path.resolve() == teacher_path.resolve():
@@ -240,6 +251,7 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
         "residual_scale": scale,
         "push_velocity": None if push_velocity is None else float(push_velocity),
         "fall_weight": float(fall_weight),
+        "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in overrides.items()},  # as JSON holds it
     }
     run = Path(work_dir) / skill
     config_file, ckpt_file = run / "config.json", run / "student.pt"
@@ -283,7 +295,7 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
     env = gym.make_vec("Go1Locomotion-v0", num_envs=num_envs, num_threads=threads, randomization=randomization,
                        vx_range=vx, vy_range=vy, wz_range=wz, command_resample_interval=(1.0, 4.0),
                        max_episode_steps=steps + 1, push_interval=push_interval,
-                       push_velocity=config["push_velocity"])  # fmt: skip
+                       push_velocity=config["push_velocity"], **overrides)  # fmt: skip
     gen = GaitExpert(skill, teacher_expert.params)
     meta = {"skill": skill, "residual_scale": scale, "history": history,
             "gait_params": dataclasses.asdict(teacher_expert.params),
@@ -297,6 +309,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
         meta["push_velocity"] = config["push_velocity"]
     if config["fall_weight"] != 1.0:  # likewise
         meta["fall_weight"] = config["fall_weight"]
+    if config["overrides"]:
+        meta["randomization_overrides"] = config["overrides"]
 
     def student() -> ResidualMLP:
         lin = [m for m in net if isinstance(m, torch.nn.Linear)]

@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -229,6 +231,30 @@ def resolve(randomization: str | DomainRandomization, overrides: dict) -> Domain
         )
     given = {k: v for k, v in overrides.items() if v is not None}
     return dataclasses.replace(base, **given) if given else base
+
+
+def check_overrides(randomization: str | DomainRandomization, overrides: Mapping[str, Any] | None,
+                    reserved: Mapping[str, str] | None = None) -> dict[str, Any]:  # fmt: skip
+    """Keyword ``overrides`` of ``randomization`` (a preset name or an instance), validated.
+
+    Keys are :class:`DomainRandomization` fields (each also an env keyword): ranges as
+    ``(low, high)``, scalars as numbers. ``reserved`` maps keys the caller sets another way
+    to how (e.g. ``{"push_velocity": "--push-velocity"}``). ValueError names the problem;
+    returns the overrides with ranges as tuples of floats.
+    """
+    if not overrides:
+        return {}
+    valid = [k for k in DomainRandomization.fields_as_keywords() if k not in (reserved or {})]
+    unknown = sorted(k for k in overrides if k not in valid and k not in (reserved or {}))
+    if unknown:
+        raise ValueError(f"unknown randomization override(s) {unknown}; valid keys: {valid}")
+    taken = sorted(k for k in overrides if k in (reserved or {}))
+    if taken:
+        raise ValueError(f"{taken} cannot be overridden here: set {', '.join(reserved[k] for k in taken)} instead")
+    if any(v is None for v in overrides.values()):
+        raise ValueError("an override needs a value (to turn pushes off, set push_velocity to 0)")
+    rand = resolve(randomization, dict(overrides))  # the preset's own checks
+    return {k: getattr(rand, k) for k in overrides}
 
 
 class ModelRandomizer:
