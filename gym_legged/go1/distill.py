@@ -179,12 +179,13 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
     to 0.3 ``lr`` over the rounds. A robot that fell in its round has its steps drawn
     ``fall_weight`` times as often as a robot that stayed up (1: every step alike), so that
     the robots the student cannot yet hold up (the softest, heaviest, slowest) weigh more
-    than their share of the draws. ``overrides`` replace ranges of the preset for the rounds' robots
-    (:class:`~gym_legged.go1.randomize.DomainRandomization` keys, as ``eval --override`` takes
-    them, e.g. ``{"kp_factor_range": (0.7, 0.85)}``; not the pushes, which have their own
-    arguments): rounds on a corner of the dynamics. The student is a tanh MLP of two ``hidden``-wide layers,
-    its range ``residual_scale`` action units (default the teacher's; a wider one lets it
-    make up for the generator's answer to the noise, which the teacher's range may not).
+    than their share of the draws. ``overrides`` replace ranges of the preset for the rounds'
+    robots (:class:`~gym_legged.go1.randomize.DomainRandomization` keys, as ``eval
+    --override`` takes them, e.g. ``{"kp_factor_range": (0.7, 0.85)}``; not the pushes,
+    which have their own arguments): rounds on a corner of the dynamics. The student is a
+    tanh MLP of two ``hidden``-wide layers, its range ``residual_scale`` action units
+    (default the teacher's; a wider one lets it make up for the generator's answer to the
+    noise, which the teacher's range may not).
     Larger scale is a matter of arguments (``num_envs``, physics ``threads``, ``device``).
     """
     import gymnasium as gym
@@ -213,8 +214,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
         raise ValueError(f"randomization must be one of {sorted(PRESETS)}, got {randomization!r}")
     if push_interval is not None and (isinstance(push_interval, bool) or not isinstance(push_interval, (int, float))
                                       or not push_interval > 0):  # fmt: skip
-        raise ValueError(f"push_interval must be a positive number of seconds, or None (no pushes), got "
-                         f"{push_interval!r}")  # fmt: skip
+        raise ValueError(f"push_interval must be a positive number of seconds, or None (no pushes; so does "
+                         f"push_velocity 0), got {push_interval!r}")  # fmt: skip
     overrides = check_overrides(randomization, overrides, _RESERVED)
     teacher_path = Path(teacher) if teacher is not None else residual_path(skill, TEACHER_DIR)
     out_path = residual_path(skill, out_dir)

@@ -252,7 +252,8 @@ def check_overrides(randomization: str | DomainRandomization, overrides: Mapping
     if taken:
         raise ValueError(f"{taken} cannot be overridden here: set {', '.join(reserved[k] for k in taken)} instead")
     if any(v is None for v in overrides.values()):
-        raise ValueError("an override needs a value (to turn pushes off, set push_velocity to 0)")
+        hint = "" if "push_velocity" in (reserved or {}) else " (to turn pushes off, set push_velocity to 0)"
+        raise ValueError(f"an override needs a value{hint}")
     rand = resolve(randomization, dict(overrides))  # the preset's own checks
     return {k: getattr(rand, k) for k in overrides}
 
