@@ -244,15 +244,16 @@ def check_overrides(randomization: str | DomainRandomization, overrides: Mapping
     """
     if not overrides:
         return {}
-    valid = [k for k in DomainRandomization.fields_as_keywords() if k not in (reserved or {})]
-    unknown = sorted(k for k in overrides if k not in valid and k not in (reserved or {}))
+    reserved = reserved or {}
+    valid = [k for k in DomainRandomization.fields_as_keywords() if k not in reserved]
+    unknown = sorted(k for k in overrides if k not in valid and k not in reserved)
     if unknown:
         raise ValueError(f"unknown randomization override(s) {unknown}; valid keys: {valid}")
-    taken = sorted(k for k in overrides if k in (reserved or {}))
+    taken = sorted(k for k in overrides if k in reserved)
     if taken:
         raise ValueError(f"{taken} cannot be overridden here: set {', '.join(reserved[k] for k in taken)} instead")
     if any(v is None for v in overrides.values()):
-        hint = "" if "push_velocity" in (reserved or {}) else " (to turn pushes off, set push_velocity to 0)"
+        hint = "" if "push_velocity" in reserved else " (to turn pushes off, set push_velocity to 0)"
         raise ValueError(f"an override needs a value{hint}")
     rand = resolve(randomization, dict(overrides))  # the preset's own checks
     return {k: getattr(rand, k) for k in overrides}
