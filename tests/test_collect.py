@@ -366,10 +366,12 @@ def test_episode_length_fills_the_last_round_evenly():
 
 def test_residual_override_is_rolled_out_and_recorded(tmp_path, capsys):
     """``--residual SKILL=NPZ``: that file's expert makes the episodes, and the dataset says so."""
+    from gym_legged.go1.distill import TEACHER_DIR
     from gym_legged.go1.residual import load_residual, residual_path
 
     shipped = load_residual(residual_path("pace"))
-    member = shipped.members[0] if hasattr(shipped, "members") else shipped  # a pace residual, not the shipped file
+    teacher = load_residual(residual_path("pace", TEACHER_DIR))  # the shipped student's, an ensemble
+    member = teacher.members[0]  # a pace residual, not the shipped file
     other = member.save(tmp_path / "r" / "pace.npz")
     digest = hashlib.sha256(other.read_bytes()).hexdigest()
     assert digest != shipped.digest
