@@ -245,8 +245,9 @@ def check_overrides(randomization: str | DomainRandomization, overrides: Mapping
     if not overrides:
         return {}
     reserved = reserved or {}
-    valid = [k for k in DomainRandomization.fields_as_keywords() if k not in reserved]
-    unknown = sorted(k for k in overrides if k not in valid and k not in reserved)
+    fields = DomainRandomization.fields_as_keywords()
+    valid = [k for k in fields if k not in reserved]
+    unknown = sorted(k for k in overrides if k not in fields)
     if unknown:
         raise ValueError(f"unknown randomization override(s) {unknown}; valid keys: {valid}")
     taken = sorted(k for k in overrides if k in reserved)
