@@ -143,7 +143,8 @@ def _distill_expert(args: argparse.Namespace) -> int:
                          randomization=args.randomization, residual_scale=args.residual_scale,
                          push_interval=args.push_interval, push_velocity=args.push_velocity,
                          fall_weight=args.fall_weight, overrides=_parse_overrides(args.override),
-                         threads=args.threads, device=args.device)  # fmt: skip
+                         teacher_true_velocity=args.teacher_true_velocity, threads=args.threads,
+                         device=args.device)  # fmt: skip
         print(f"{skill}: {result['rounds']} rounds, {result['seconds_this_run']:.0f} s this run -> {result['out']}")
     return 0
 
@@ -462,6 +463,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "added_mass_range=1,2): rounds on a corner of the dynamics")  # fmt: skip
     di.add_argument("--fall-weight", type=float, default=1.0, metavar="W", help="draw the steps of a robot that "
                     "fell in its round W times as often as the others' (default 1: every step alike)")  # fmt: skip
+    di.add_argument("--teacher-true-velocity", action="store_true", help="run a teacher trained on its "
+                    "generator's odometry on the true base velocity, as a privileged teacher runs (the student's "
+                    "generator keeps its odometry)")  # fmt: skip
     di.add_argument("--seed", type=int, default=0)
     di.add_argument("--threads", type=int, default=None, help="physics and torch threads (default: all cores)")
     di.add_argument("--device", default="cpu", help="torch device of the student's updates (cpu, cuda)")

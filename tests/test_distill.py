@@ -246,7 +246,7 @@ def test_cli_distill_expert(tmp_path, capsys):
     args = ["distill-expert", "--skills", "turn_right", "--teacher", str(TEACHER_DIR), "--history", "2",
             "--residual-scale", "0.5", "--push-velocity", "0.8", "--randomization", "wide", "--fall-weight", "3",
             "--push-interval", "1.5", "--override", "kp_factor_range=0.7,0.8", "sensor_noise_scale=2",
-            "--rounds", "1", "--robots", "2", "--round-seconds", "0.1", "--grad-steps", "2",
+            "--teacher-true-velocity", "--rounds", "1", "--robots", "2", "--round-seconds", "0.1", "--grad-steps", "2",
             "--work-dir", str(tmp_path / "w"), "--residual-dir", str(tmp_path / "r")]  # fmt: skip
     assert main(args) == 0
     assert "turn_right: 1 rounds" in capsys.readouterr().out
@@ -255,6 +255,7 @@ def test_cli_distill_expert(tmp_path, capsys):
     assert student.meta["push_velocity"] == 0.8 and student.meta["randomization"] == "wide"
     assert student.meta["fall_weight"] == 3.0 and student.meta["push_interval"] == 1.5
     assert student.meta["randomization_overrides"] == {"kp_factor_range": [0.7, 0.8], "sensor_noise_scale": 2.0}
+    assert student.meta["distilled_from"]["teacher_true_velocity"] is True
     assert main(["distill-expert", "--skills", "turn_right", "--teacher", str(tmp_path / "nothing")]) == 2
     assert "no turn_right.npz there" in capsys.readouterr().err
     assert main(["distill-expert", "--skills", "walk"]) == 2
@@ -279,7 +280,7 @@ def test_a_privileged_teacher_reads_the_true_velocity_and_its_student_does_not(t
     teacher = load_residual(tmp_path / "t" / "trot.npz")
     assert teacher.meta["privileged_velocity"] is True and teacher.meta["sensor_noise_scale"] == 0.0
     assert ResidualExpert("trot", teacher).privileged and ResidualExpert("trot", teacher).expert.privileged
-    with pytest.raises(ValueError, match="trained on a privileged generator, and the generator given is not"):
+    with pytest.raises(ValueError, match="runs on a privileged generator, and the generator given is not"):
         ResidualExpert("trot", teacher, expert=GaitExpert("trot", trained_params("trot")))
     # distilled: the teacher is given the velocity of the step before (zeros at the start)
     infos, given = [], []
@@ -307,3 +308,50 @@ def test_a_privileged_teacher_reads_the_true_velocity_and_its_student_does_not(t
     student = load_residual(tmp_path / "s" / "trot.npz")
     assert student.meta["distilled_from"]["privileged_velocity"] is True
     assert "privileged_velocity" not in student.meta and not ResidualExpert("trot", student).privileged
+
+
+def test_a_teacher_on_odometry_runs_on_the_true_velocity_when_asked(tmp_path, monkeypatch):
+    """teacher_true_velocity: the PPO teacher's generator reads the true velocity; its student's does not."""
+    teacher = load_residual(TEACHER)
+    assert not teacher.meta.get("privileged_velocity", False)
+    run_true = ResidualExpert("turn_right", teacher, true_velocity=True)
+    assert run_true.privileged and run_true.expert.privileged and not ResidualExpert("turn_right", teacher).privileged
+    env = _vec(2)
+    obs, _ = env.reset(seed=0)
+    run_true.reset(2)
+    with pytest.raises(ValueError, match=r"privileged turn_right generator needs obs\['base_lin_vel'\]"):
+        run_true.act(obs)
+    v = np.array([[0.05, -0.02, 0.0], [0.0, 0.01, 0.3]])
+    run_true.act({**obs, "base_lin_vel": v})
+    np.testing.assert_array_equal(run_true.expert.v_est, v[:, :2])
+    with pytest.raises(ValueError, match=r"runs on a privileged generator \(true_velocity\), and the generator given"):
+        ResidualExpert("turn_right", teacher, expert=GaitExpert("turn_right", trained_params("turn_right")),
+                       true_velocity=True)  # fmt: skip
+    with pytest.raises(ValueError, match="true_velocity must be True or False, got 1"):
+        ResidualExpert("turn_right", teacher, true_velocity=1)
+
+    given = []
+    act = ResidualExpert.act
+    monkeypatch.setattr(ResidualExpert, "act", lambda self, o: (given.append((self.privileged, "base_lin_vel" in o)),
+                                                                 act(self, o))[1])  # fmt: skip
+    work, out = tmp_path / "w", tmp_path / "r"
+    distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=1, teacher_true_velocity=True, **TINY)
+    assert len(given) == 15 and set(given) == {(True, True)}  # round 0: the teacher drives, on the true velocity
+    student = load_residual(out / "turn_right.npz")
+    assert student.meta["distilled_from"]["teacher_true_velocity"] is True
+    assert student.meta["distilled_from"]["privileged_velocity"] is True
+    assert "privileged_velocity" not in student.meta and not ResidualExpert("turn_right", student).privileged
+    with pytest.raises(ValueError, match=r"teacher_true_velocity: True there, False now"):
+        distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=2, **TINY)
+    for bad in (1, "yes", None):
+        with pytest.raises(ValueError, match="teacher_true_velocity must be True or False"):
+            distill("turn_right", tmp_path / "w2", tmp_path / "r2", teacher=TEACHER, teacher_true_velocity=bad, **TINY)
+    assert not (tmp_path / "w2").exists() and not (tmp_path / "r2").exists()
+    # a work folder from before the option meant False by its absence; the default records nothing
+    config = work / "turn_right" / "config.json"
+    saved = json.loads(config.read_text())
+    config.write_text(json.dumps({k: v for k, v in saved.items() if k != "teacher_true_velocity"}))
+    with pytest.raises(ValueError, match=r"teacher_true_velocity: False there, True now"):
+        distill("turn_right", work, out, teacher=TEACHER, history=2, rounds=2, teacher_true_velocity=True, **TINY)
+    distill("turn_right", tmp_path / "w3", tmp_path / "r3", teacher=TEACHER, history=2, rounds=1, **TINY)
+    assert "teacher_true_velocity" not in load_residual(tmp_path / "r3" / "turn_right.npz").meta["distilled_from"]

@@ -19,8 +19,10 @@ def test_each_shipped_recipe_is_the_chain_its_shipped_residual_records(skill):
         assert shipped.meta["distilled_from"]["sha256"] == teacher.digest
         assert shipped.meta["rounds"] == recipe["distill"]["rounds"][-1]
         for key, value in recipe["distill"].items():
-            if value is not None and key != "rounds":  # None: the teacher's (residual_scale)
+            if value is not None and key not in ("rounds", "teacher_true_velocity"):  # None: the teacher's
                 assert shipped.meta.get(key, value) == value, (key, shipped.meta.get(key), value)
+        given = shipped.meta["distilled_from"].get("teacher_true_velocity", False)
+        assert given == recipe["distill"]["teacher_true_velocity"], skill
         shipped = teacher
     members = shipped.members if isinstance(shipped, ResidualEnsemble) else [shipped]
     assert len(members) == len(recipe["ship"])
@@ -129,7 +131,7 @@ def test_bad_recipes_are_refused_with_the_skill_the_run_and_the_problem(tmp_path
 
 def test_a_distill_entry_ships_the_student_of_the_chain(tmp_path):
     distill = {"history": 2, "rounds": [1, 2], "num_envs": 2, "round_s": 0.1, "grad_steps": 2, "batch_size": 16,
-               "hidden": 8, "note": "tiny"}  # fmt: skip
+               "hidden": 8, "teacher_true_velocity": True, "note": "tiny"}  # fmt: skip
     path = tmp_path / "recipes.json"
     path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128], "num_envs": 4}], "ship": ["a"],
                                               "distill": distill}}))  # fmt: skip
@@ -142,6 +144,7 @@ def test_a_distill_entry_ships_the_student_of_the_chain(tmp_path):
     assert teacher.meta["steps"] == 128 and "distilled_from" not in teacher.meta
     assert student.meta["distilled_from"]["sha256"] == teacher.digest and student.meta["history"] == 2
     assert student.meta["rounds"] == 2  # one round, then extended by one
+    assert student.meta["distilled_from"]["teacher_true_velocity"] is True
     log = (tmp_path / "w" / "turn_left" / "distill" / "turn_left" / "log.jsonl").read_text().splitlines()
     assert len(log) == 2
     # again in the same folders: nothing trains, and both files are the same bits

@@ -6,7 +6,8 @@ filters in front of the residual cost it more in lag than they take off the nois
 (docs/experts-log.md). Simulation has what a real robot lacks: the readings without the
 noise. The **teacher** is a trained residual expert fed those exact readings
 (``Go1LocomotionVectorEnv.exact_robot_io``), and a privileged one (trained with
-``privileged_velocity``) the true base velocity too; the **student** is the same gait generator
+``privileged_velocity``, or run so with ``teacher_true_velocity``) the true base velocity
+too; the **student** is the same gait generator
 fed the noisy readings, plus a residual that sees a sensor history of ``history`` control
 steps (:class:`~gym_legged.go1.residual.SensorHistory`) and is fitted by regression to
 what the teacher would do:
@@ -68,9 +69,9 @@ ROUNDS = 24
 #: A run's settings that a resumed run must share (its ``config.json``).
 _CONFIG = ("teacher_sha256", "history", "hidden", "num_envs", "round_s", "grad_steps", "batch_size", "lr", "seed",
            "randomization", "push_interval", "residual_scale", "push_velocity", "fall_weight",
-           "overrides")  # fmt: skip
+           "overrides", "teacher_true_velocity")  # fmt: skip
 #: What a ``config.json`` written before a setting existed meant by its absence.
-_CONFIG_ABSENT = {"push_velocity": None, "fall_weight": 1.0, "overrides": {}}
+_CONFIG_ABSENT = {"push_velocity": None, "fall_weight": 1.0, "overrides": {}, "teacher_true_velocity": False}
 #: The randomization keys that ``distill`` sets by its own arguments, not by ``overrides``.
 _RESERVED = {"push_interval": "push_interval (--push-interval)", "push_velocity": "push_velocity (--push-velocity)"}
 
@@ -167,7 +168,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
             grad_steps: int = 400, batch_size: int = 4096, hidden: int = 256, lr: float = 1e-3, seed: int = 0,
             randomization: str = "shifted", push_interval: float | None = 2.0, residual_scale: float | None = None,
             push_velocity: float | None = None, fall_weight: float = 1.0, overrides: dict | None = None,
-            threads: int | None = None, device: str = "cpu", label: str | None = None) -> dict:  # fmt: skip
+            teacher_true_velocity: bool = False, threads: int | None = None, device: str = "cpu",
+            label: str | None = None) -> dict:  # fmt: skip
     """Distill ``teacher`` (a residual file; default ``TEACHER_DIR/<skill>.npz``) into a student.
 
     Writes ``out_dir/<skill>.npz``; see the module docstring. Per round: ``num_envs`` robots
@@ -185,7 +187,10 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
     which have their own arguments): rounds on a corner of the dynamics. The student is a
     tanh MLP of two ``hidden``-wide layers, its range ``residual_scale`` action units
     (default the teacher's; a wider one lets it make up for the generator's answer to the
-    noise, which the teacher's range may not).
+    noise, which the teacher's range may not). ``teacher_true_velocity`` runs a teacher
+    trained on its generator's odometry on the true base velocity instead (as a privileged
+    teacher runs), so that its labels track as it does knowing the velocity; the teacher's
+    residual is unchanged, and the student's generator still runs on its odometry.
     Larger scale is a matter of arguments (``num_envs``, physics ``threads``, ``device``).
     """
     import gymnasium as gym
@@ -208,6 +213,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
                                       or not 0.0 <= push_velocity <= 5.0):  # fmt: skip
         raise ValueError(f"push_velocity must be a number from 0 to 5 m/s, or None (the randomization preset's), "
                          f"got {push_velocity!r}")  # fmt: skip
+    if not isinstance(teacher_true_velocity, bool):
+        raise ValueError(f"teacher_true_velocity must be True or False, got {teacher_true_velocity!r}")
     if isinstance(fall_weight, bool) or not isinstance(fall_weight, (int, float)) or not 1.0 <= fall_weight <= 100.0:
         raise ValueError(f"fall_weight must be a number from 1 (every step alike) to 100, got {fall_weight!r}")
     if not isinstance(randomization, str) or randomization not in PRESETS:  # a name, as config.json records it
@@ -228,7 +235,7 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
     teacher_res = load_residual(teacher_path)  # read before anything is written: a bad file leaves no trace
     if teacher_res.meta.get("skill", skill) != skill:
         raise ValueError(f"the teacher {str(teacher_path)!r} is a {teacher_res.meta['skill']} residual, not {skill}")
-    teacher_expert = ResidualExpert(skill, teacher_res)
+    teacher_expert = ResidualExpert(skill, teacher_res, true_velocity=teacher_true_velocity)
     if teacher_expert.estimator is not None:
         raise ValueError(f"the teacher {str(teacher_path)!r} runs with a gyro estimator; a teacher must see the "
                          f"exact readings as they are: distill a residual trained without --estimator")  # fmt: skip
@@ -253,6 +260,7 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
         "push_velocity": None if push_velocity is None else float(push_velocity),
         "fall_weight": float(fall_weight),
         "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in overrides.items()},  # as JSON holds it
+        "teacher_true_velocity": teacher_true_velocity,
     }
     run = Path(work_dir) / skill
     config_file, ckpt_file = run / "config.json", run / "student.pt"
@@ -306,6 +314,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
                                "ensemble": isinstance(teacher_res, ResidualEnsemble)}}  # fmt: skip
     if teacher_expert.privileged:
         meta["distilled_from"]["privileged_velocity"] = True
+    if teacher_true_velocity:  # a teacher trained on odometry, run on the true velocity
+        meta["distilled_from"]["teacher_true_velocity"] = True
     if config["push_velocity"] is not None:  # recorded when set, as the preset's pushes were before the option
         meta["push_velocity"] = config["push_velocity"]
     if config["fall_weight"] != 1.0:  # likewise

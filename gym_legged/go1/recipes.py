@@ -81,7 +81,7 @@ _KEYS = {"name", "stages", "init_from", "note", *OPTION_NAMES}
 #: A skill's ``distill`` entry: the keywords of :func:`~gym_legged.go1.distill.distill` it may set.
 DISTILL_OPTIONS = ("history", "rounds", "num_envs", "round_s", "grad_steps", "batch_size", "hidden", "lr", "seed",
                    "randomization", "push_interval", "residual_scale", "push_velocity", "fall_weight",
-                   "overrides")  # fmt: skip
+                   "overrides", "teacher_true_velocity")  # fmt: skip
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_.-]*$")
 
 

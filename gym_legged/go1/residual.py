@@ -439,19 +439,25 @@ class ResidualExpert(LocomotionPolicy):
     teacher: ``train-experts --privileged-velocity``) runs on one, and ``privileged`` is
     then true: its observations must carry the true base velocity
     (``obs[PRIVILEGED_VELOCITY]``), which distillation and the evaluation give it.
+    ``true_velocity`` runs a residual trained on its generator's odometry on a privileged
+    generator all the same: a distillation teacher that tracks on the true velocity
+    (``distill-expert --teacher-true-velocity``), never a deployable expert.
     """
 
     def __init__(self, skill: str, residual: ResidualMLP | ResidualEnsemble, expert: GaitExpert | None = None,
-                 estimator: GyroEstimator | None = None) -> None:  # fmt: skip
+                 estimator: GyroEstimator | None = None, true_velocity: bool = False) -> None:  # fmt: skip
         self.skill = check_skill(skill)
         self.name = f"expert:{skill}"
-        self.privileged = bool(residual.meta.get("privileged_velocity", False))
+        if not isinstance(true_velocity, bool):
+            raise ValueError(f"true_velocity must be True or False, got {true_velocity!r}")
+        self.privileged = bool(residual.meta.get("privileged_velocity", False)) or true_velocity
         self.expert = expert or GaitExpert(skill, trained_params(skill), privileged=self.privileged)
         if self.expert.privileged != self.privileged:
             raise ValueError(
-                f"the {skill} residual was trained on a {'privileged' if self.privileged else 'proprioceptive'} "
-                f"generator, and the generator given is {'privileged' if self.expert.privileged else 'not'}; give "
-                f"GaitExpert(..., privileged={self.privileged}) or none"
+                f"the {skill} residual runs on a {'privileged' if self.privileged else 'proprioceptive'} "
+                f"generator{' (true_velocity)' if true_velocity else ''}, and the generator given is "
+                f"{'privileged' if self.expert.privileged else 'not'}; give GaitExpert(..., "
+                f"privileged={self.privileged}) or none"
             )
         trained_on = residual.meta.get("gait_params")
         if trained_on is not None:
