@@ -211,7 +211,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.reproduce} has no recipe for {missing} (it has {sorted(recipes)})")
     for skill in args.skills:
         r = recipes[skill]
-        print(f"{skill}: {len(r['runs'])} run(s), {recipe_steps(r):,} env steps -> "
+        students = f", {len(r['distill'])} student(s) of them" if "distill" in r else ""
+        print(f"{skill}: {len(r['runs'])} run(s), {recipe_steps(r):,} env steps{students} -> "
               f"{residual_path(skill, Path(args.residual_dir))}")  # fmt: skip
     for skill in args.skills:
         report = reproduce(skill, Path(args.work_dir), Path(args.residual_dir), recipes=recipes,

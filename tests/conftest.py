@@ -14,7 +14,7 @@ def shipped_single(tmp_path):
 
     For the tests that need a single PPO residual (a warm start, an ensemble member)
     whatever the shipped file holds: an ensemble's first member, a distilled student's
-    teacher.
+    teacher (or the teacher of an ensemble of students).
     """
     from gym_legged.go1.distill import TEACHER_DIR
     from gym_legged.go1.experts import RESIDUAL_DIR
@@ -22,7 +22,8 @@ def shipped_single(tmp_path):
 
     def single(skill: str) -> Path:
         shipped = load_residual(Path(RESIDUAL_DIR) / f"{skill}.npz")
-        if "distilled_from" in shipped.meta:
+        members = shipped.members if isinstance(shipped, ResidualEnsemble) else [shipped]
+        if any("distilled_from" in m.meta for m in members):  # a student, or an ensemble of students
             shipped = load_residual(Path(TEACHER_DIR) / f"{skill}.npz")
         if isinstance(shipped, ResidualEnsemble):
             shipped = shipped.members[0]

@@ -14,15 +14,23 @@ from gym_legged.go1.skills import SKILLS
 def test_each_shipped_recipe_is_the_chain_its_shipped_residual_records(skill):
     recipe = load_recipes()[skill]
     shipped = load_residual(RESIDUAL_DIR / f"{skill}.npz")
-    if "distill" in recipe:  # the chain made the teacher; the shipped file is its student
+    if "distill" in recipe:  # the chain made the teacher; the shipped file is its student(s)
         teacher = load_residual(TEACHER_DIR / f"{skill}.npz")
-        assert shipped.meta["distilled_from"]["sha256"] == teacher.digest
-        assert shipped.meta["rounds"] == recipe["distill"]["rounds"][-1]
-        for key, value in recipe["distill"].items():
-            if value is not None and key not in ("rounds", "teacher_true_velocity"):  # None: the teacher's
-                assert shipped.meta.get(key, value) == value, (key, shipped.meta.get(key), value)
-        given = shipped.meta["distilled_from"].get("teacher_true_velocity", False)
-        assert given == recipe["distill"]["teacher_true_velocity"], skill
+        students = recipe["distill"]
+        made = shipped.members if isinstance(shipped, ResidualEnsemble) else [shipped]
+        assert len(made) == len(students), skill
+        if len(students) > 1:
+            total = sum(s["weight"] for s in students)
+            np.testing.assert_allclose(shipped.weights, [s["weight"] / total for s in students])
+        for student, member in zip(students, made):
+            opts, meta = student["options"], member.meta
+            assert meta["distilled_from"]["sha256"] == teacher.digest
+            assert meta["rounds"] == opts["rounds"][-1]
+            for key, value in opts.items():
+                if value is not None and key not in ("rounds", "teacher_true_velocity"):  # None: the teacher's
+                    assert meta.get(key, value) == value, (key, meta.get(key), value)
+            given = meta["distilled_from"].get("teacher_true_velocity", False)
+            assert given == opts["teacher_true_velocity"], (skill, student["name"])
         shipped = teacher
     members = shipped.members if isinstance(shipped, ResidualEnsemble) else [shipped]
     assert len(members) == len(recipe["ship"])
@@ -136,7 +144,9 @@ def test_a_distill_entry_ships_the_student_of_the_chain(tmp_path):
     path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128], "num_envs": 4}], "ship": ["a"],
                                               "distill": distill}}))  # fmt: skip
     recipes = load_recipes(path)
-    assert recipes["turn_left"]["distill"]["lr"] == 1e-3 and "note" not in recipes["turn_left"]["distill"]
+    (one,) = recipes["turn_left"]["distill"]
+    assert one["name"] == "distill" and one["weight"] == 1 and one["options"]["lr"] == 1e-3
+    assert "note" not in one["options"]
     first = reproduce("turn_left", tmp_path / "w", tmp_path / "o", recipes=recipes, threads=1)
     teacher = load_residual(tmp_path / "o" / "teachers" / "turn_left.npz")
     student = load_residual(tmp_path / "o" / "turn_left.npz")
@@ -162,6 +172,64 @@ def test_a_distill_entry_ships_the_student_of_the_chain(tmp_path):
     path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128]}], "ship": ["a"],
                                               "distill": {"epochs": 3}}}))  # fmt: skip
     with pytest.raises(ValueError, match=r"turn_left distill: unknown key\(s\) \['epochs'\]; valid: \['batch_size'"):
+        load_recipes(path)
+
+
+def test_a_list_of_students_ships_their_ensemble_in_their_weights(tmp_path):
+    tiny = {"history": 2, "rounds": 1, "num_envs": 2, "round_s": 0.1, "grad_steps": 2, "batch_size": 16, "hidden": 8}
+    students = [{"name": "odo", "weight": 2, **tiny, "note": "on its odometry"},
+                {"name": "tv", "teacher_true_velocity": True, "seed": 1, **tiny}]  # fmt: skip
+    path = tmp_path / "recipes.json"
+    path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128], "num_envs": 4}], "ship": ["a"],
+                                              "distill": students}}))  # fmt: skip
+    recipes = load_recipes(path)
+    assert [(s["name"], s["weight"]) for s in recipes["turn_left"]["distill"]] == [("odo", 2.0), ("tv", 1.0)]
+    assert recipes["turn_left"]["distill"][1]["options"]["rounds"] == [1]
+    first = reproduce("turn_left", tmp_path / "w", tmp_path / "o", recipes=recipes, threads=1)
+    teacher = load_residual(tmp_path / "o" / "teachers" / "turn_left.npz")
+    shipped = load_residual(tmp_path / "o" / "turn_left.npz")
+    assert isinstance(shipped, ResidualEnsemble) and first["identical"] is None
+    np.testing.assert_allclose(shipped.weights, [2 / 3, 1 / 3])
+    for name, member in zip(["odo", "tv"], shipped.members):  # each student in its own folder, of the one teacher
+        alone = load_residual(tmp_path / "w" / "turn_left" / name / "turn_left.npz")
+        assert alone.digest == member.digest and member.meta["distilled_from"]["sha256"] == teacher.digest
+        assert (tmp_path / "w" / "turn_left" / name / "turn_left" / "log.jsonl").is_file()
+    assert "teacher_true_velocity" not in shipped.members[0].meta["distilled_from"]
+    assert shipped.members[1].meta["distilled_from"]["teacher_true_velocity"] is True
+    assert shipped.members[0].digest != shipped.members[1].digest
+    # again: nothing trains, the same bits; a file of the same students in other weights is not the same
+    again = reproduce("turn_left", tmp_path / "w", tmp_path / "o2", recipes=recipes, threads=1,
+                      compare_with=tmp_path / "o" / "turn_left.npz")  # fmt: skip
+    assert again["identical"] == {"a": True, "odo": True, "tv": True}
+    ResidualEnsemble(shipped.members).save(tmp_path / "equal" / "turn_left.npz")
+    other = reproduce("turn_left", tmp_path / "w", tmp_path / "o3", recipes=recipes, threads=1,
+                      compare_with=tmp_path / "equal" / "turn_left.npz")  # fmt: skip
+    assert other["identical"] == {"odo": False, "tv": False}  # no teacher beside that file to compare with
+
+
+@pytest.mark.parametrize(
+    ("distill", "message"),
+    [
+        ({"name": "s", "rounds": 2}, r"turn_left distill: one student takes no \"name\" or \"weight\""),
+        ({"weight": 2}, r"turn_left distill: one student takes no \"name\" or \"weight\""),
+        ([], "must be an object of distill\\(\\) options, or a non-empty list of them"),
+        ([{"rounds": 2}], r"turn_left distill student 0: name must be lower-case"),
+        ([{"name": "a"}], r"turn_left distill 'a': a second run or student of that name \(runs: \['a'\]\)"),
+        ([{"name": "s"}, {"name": "s"}], r"turn_left distill 's': a second run or student of that name"),
+        ([{"name": "s", "weight": 0}], r"turn_left distill 's': weight must be a positive number"),
+        ([{"name": "s", "weight": True}], r"turn_left distill 's': weight must be a positive number"),
+        (
+            [{"name": "s", "epochs": 3}],
+            r"distill 's': unknown key\(s\) \['epochs'\]; valid: \['batch_size'.*'weight'\]",
+        ),
+        ([{"name": "s", "rounds": [3, 2]}], r"turn_left distill 's': rounds must be a positive number of rounds"),
+    ],
+)
+def test_bad_students_are_refused_with_the_student_and_the_problem(tmp_path, distill, message):
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128]}], "ship": ["a"],
+                                              "distill": distill}}))  # fmt: skip
+    with pytest.raises(ValueError, match=message):
         load_recipes(path)
 
 
@@ -203,3 +271,13 @@ def test_cli_reproduce_trains_a_recipe_and_says_how_it_compares_with_the_shipped
     assert f"turn_left: 1 run(s), 128 env steps -> {out / 'turn_left.npz'}" in printed
     assert "differs from the shipped residual (runs a:" in printed  # 128 steps are not the shipped turn_left
     assert ResidualMLP.load(out / "turn_left.npz").meta["steps"] == 128
+    # a recipe of students: the line says so, and the verdict names the students too
+    tiny = {"history": 2, "rounds": 1, "num_envs": 2, "round_s": 0.1, "grad_steps": 2, "batch_size": 16, "hidden": 8}
+    students = [{"name": "s1", **tiny}, {"name": "s2", **tiny}]
+    path.write_text(json.dumps({"turn_left": {"runs": [{"name": "a", "stages": [128], "num_envs": 4}], "ship": ["a"],
+                                              "distill": students}}))  # fmt: skip
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert f"turn_left: 1 run(s), 128 env steps, 2 student(s) of them -> {out / 'turn_left.npz'}" in printed
+    assert "differs from the shipped residual (runs a, s1, s2:" in printed
+    assert len(ResidualEnsemble.load(out / "turn_left.npz").members) == 2

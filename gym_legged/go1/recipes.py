@@ -26,8 +26,13 @@ A skill's entry may also hold ``"distill": {<option>: value, "note": str}``: the
 runs then make the **teacher** (``RESIDUAL_DIR/teachers/<skill>.npz``), and the shipped file
 is the student distilled from it (:func:`~gym_legged.go1.distill.distill`, its options
 :data:`DISTILL_OPTIONS`, each with distill()'s default when absent; ``rounds`` may be a
-list, a run extended by ``--rounds``, like a run's ``stages``, and :func:`load_recipes`
-gives it as one).
+list, a run extended by ``--rounds``, like a run's ``stages``). ``distill`` may instead
+be a list of students of that teacher, ``{"name": str, "weight": w, <option>: value, ...}``
+(``weight`` default 1): the shipped file is then their
+:class:`~gym_legged.go1.residual.ResidualEnsemble`, in this order, each weighing
+``w / sum(w)``. :func:`load_recipes` gives either form as the list of students, each
+``{"name", "weight", "options"}`` (the one student of an object is named ``distill``),
+every option filled in and ``rounds`` a list.
 
 ``diffuseloco train-experts --reproduce`` runs them (:func:`reproduce`): every run in its
 own folder, ``WORK/<skill>/<name>/``, resumable like any training run (a finished run only
@@ -112,12 +117,55 @@ def _fail(source: str, where: str, problem: str) -> None:
     raise ValueError(f"{source}: {where}: {problem}")
 
 
+def _students(source: str, skill: str, entry, runs: dict) -> list[dict]:
+    """A skill's ``distill`` entry, checked: its students, each ``{"name", "weight", "options"}``.
+
+    One object is one student, named ``distill``; a list holds several, each with a
+    ``name`` (not one of the skill's runs) and a ``weight`` (default 1) in their ensemble.
+    """
+    single = isinstance(entry, dict)
+    if single:
+        if {"name", "weight"} & set(entry):
+            _fail(source, f"{skill} distill", 'one student takes no "name" or "weight"; a list of students does')
+        entry = [{"name": "distill", **entry}]
+    elif not isinstance(entry, list) or not entry or not all(isinstance(d, dict) for d in entry):
+        _fail(source, f"{skill} distill", f"must be an object of distill() options, or a non-empty list of them "
+              f"(students, ensembled), got {entry!r}")  # fmt: skip
+    defaults = distill_options()
+    students: list[dict] = []
+    for i, d in enumerate(entry):
+        name = d.get("name")
+        if not isinstance(name, str) or not _NAME.match(name):
+            _fail(source, f"{skill} distill student {i}", f"name must be lower-case letters, digits, '_', '.' or "
+                  f"'-', got {name!r}")  # fmt: skip
+        here = f"{skill} distill" if single else f"{skill} distill {name!r}"
+        if name in runs or any(s["name"] == name for s in students):
+            _fail(source, here, f"a second run or student of that name (runs: {list(runs)})")
+        unknown = sorted(set(d) - {*DISTILL_OPTIONS, "name", "weight", "note"})
+        if unknown:
+            valid = sorted({*DISTILL_OPTIONS} if single else {*DISTILL_OPTIONS, "name", "weight"})
+            _fail(source, here, f"unknown key(s) {unknown}; valid: {valid}")
+        weight = d.get("weight", 1)
+        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) or weight <= 0:
+            _fail(source, here, f"weight must be a positive number (its share of the students' ensemble), "
+                  f"got {weight!r}")  # fmt: skip
+        opts = {**defaults, **{k: v for k, v in d.items() if k in DISTILL_OPTIONS}}
+        rounds = opts["rounds"]
+        opts["rounds"] = stages = rounds if isinstance(rounds, list) else [rounds]
+        if not _increasing_counts(stages):
+            _fail(source, here, f"rounds must be a positive number of rounds or an increasing list of them (a run "
+                  f"extended by --rounds), got {rounds!r}")  # fmt: skip
+        students.append({"name": name, "weight": float(weight), "options": opts})
+    return students
+
+
 def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
     """The recipes in ``path``, checked; each run gets every option (defaults filled in).
 
     Raises ``ValueError`` naming the skill, the run and the problem: an unknown skill or
     key, a bad name or stage list, an ``init_from`` that is not an earlier run, a ``ship``
-    list naming no run or an unknown one.
+    list naming no run or an unknown one, a ``distill`` entry with an unknown option, bad
+    rounds, a student named like a run or another student, or a weight that is not positive.
     """
     source = str(path)
     try:
@@ -163,19 +211,7 @@ def load_recipes(path: Path = SHIPPED_RECIPES) -> dict[str, dict]:
             _fail(source, f"{skill} ship", f"must list one or more distinct runs of {list(runs)}, got {ship!r}")
         out[skill] = {"runs": runs, "ship": list(ship), "note": entry.get("note", "")}
         if "distill" in entry:
-            d = entry["distill"]
-            if not isinstance(d, dict):
-                _fail(source, f"{skill} distill", f"must be an object of distill() options, got {d!r}")
-            unknown = sorted(set(d) - {*DISTILL_OPTIONS, "note"})
-            if unknown:
-                _fail(source, f"{skill} distill", f"unknown key(s) {unknown}; valid: {sorted(DISTILL_OPTIONS)}")
-            opts = {**distill_options(), **{k: v for k, v in d.items() if k != "note"}}
-            rounds = opts["rounds"]
-            opts["rounds"] = stages = rounds if isinstance(rounds, list) else [rounds]
-            if not _increasing_counts(stages):
-                _fail(source, f"{skill} distill", f"rounds must be a positive number of rounds or an increasing "
-                      f"list of them (a run extended by --rounds), got {rounds!r}")  # fmt: skip
-            out[skill]["distill"] = opts
+            out[skill]["distill"] = _students(source, skill, entry["distill"], runs)
     return out
 
 
@@ -194,6 +230,23 @@ def recipe_steps(recipe: dict) -> int:
 
 def _members(residual: ResidualMLP | ResidualEnsemble) -> list[ResidualMLP]:
     return list(residual.members) if isinstance(residual, ResidualEnsemble) else [residual]
+
+
+def _weights(residual: ResidualMLP | ResidualEnsemble) -> list[float] | None:
+    """An ensemble's weights (None: equal, or one residual)."""
+    return residual.weights if isinstance(residual, ResidualEnsemble) else None
+
+
+def _ship(files: list[Path], out: Path, weights: list[float] | None = None) -> None:
+    """Write ``out``: the one residual in ``files``, or their ensemble (with ``weights``)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if len(files) == 1:
+        tmp = out.with_name(out.stem + ".tmp.npz")
+        shutil.copyfile(files[0], tmp)
+        tmp.replace(out)
+    else:
+        ResidualEnsemble([ResidualMLP.load(f) for f in files], sources=[str(f) for f in files],
+                         weights=weights).save(out)  # fmt: skip
 
 
 def _same_bits(a: ResidualMLP, b: ResidualMLP) -> bool:
@@ -233,9 +286,12 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
 
     A recipe with a ``distill`` entry writes the shipped runs' residual to
     ``out_dir/teachers/<skill>.npz`` (compared with the ``teachers`` file beside
-    ``compare_with``), then distills it in ``work_dir/<skill>/distill/`` into
-    ``out_dir/<skill>.npz`` (compared with ``compare_with``); the report's ``identical``
-    then has a ``"distill"`` entry for the student.
+    ``compare_with``), then distills it into each student in ``work_dir/<skill>/<name>/``
+    (``distill/`` for a recipe's one student; a folder of other options is refused when
+    its distillation starts) and writes ``out_dir/<skill>.npz``: the student, or the
+    students' ensemble in their weights (compared with ``compare_with``); the report's
+    ``identical`` then has an entry per student (``"distill"`` for the one), true when
+    the file holds as many students, in the same weights, and this one bit for bit.
     """
     from gym_legged.go1.residual_train import train
 
@@ -247,7 +303,7 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
     distilled = recipe.get("distill")
 
     def read(path):
-        return _members(load_residual(path)) if path is not None and Path(path).is_file() else None
+        return load_residual(path) if path is not None and Path(path).is_file() else None
 
     if distilled is None:
         before, student_before = read(compare_with), None
@@ -273,28 +329,31 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
     final = residual_path(skill, out_dir)
     out = final if distilled is None else residual_path(skill, Path(out_dir) / "teachers")
     out.parent.mkdir(parents=True, exist_ok=True)
-    shipped = [files[n] for n in recipe["ship"]]
-    if len(shipped) == 1:
-        tmp = out.with_name(out.stem + ".tmp.npz")
-        shutil.copyfile(shipped[0], tmp)
-        tmp.replace(out)
-    else:
-        ResidualEnsemble([ResidualMLP.load(f) for f in shipped], sources=[str(f) for f in shipped]).save(out)
+    _ship([files[n] for n in recipe["ship"]], out)
     made = _members(load_residual(out))
     identical = None
     if before is not None:
+        before = _members(before)
         same_count = len(before) == len(made)
         identical = {n: same_count and _same_bits(made[i], before[i]) for i, n in enumerate(recipe["ship"])}
     if distilled is not None:
         from gym_legged.go1.distill import distill
 
-        for rounds in distilled["rounds"]:  # a run extended by --rounds: the learning rate's schedule is each call's
-            distill(skill, Path(work_dir) / skill / "distill", out_dir=out_dir, teacher=out, threads=threads,
-                    device=device, label=f"{skill}/distill", **{**distilled, "rounds": rounds})  # fmt: skip
-        if student_before is not None:
-            student = _members(load_residual(final))
+        made_files = []
+        for student in distilled:
+            folder = Path(work_dir) / skill / student["name"]
+            # a run extended by --rounds: the learning rate's schedule is each call's
+            for rounds in student["options"]["rounds"]:
+                distill(skill, folder, out_dir=folder, teacher=out, threads=threads, device=device,
+                        label=f"{skill}/{student['name']}", **{**student["options"], "rounds": rounds})  # fmt: skip
+            made_files.append(residual_path(skill, folder))
+        _ship(made_files, final, weights=[s["weight"] for s in distilled])
+        if student_before is not None:  # the same students, each bit for bit, in the same shares
+            students, ours = _members(student_before), load_residual(final)
+            made = _members(ours)
+            same_count = len(made) == len(students) and _weights(ours) == _weights(student_before)
             identical = dict(identical or {}) | {
-                "distill": len(student) == len(student_before) == 1 and _same_bits(student[0], student_before[0])
+                s["name"]: same_count and _same_bits(made[i], students[i]) for i, s in enumerate(distilled)
             }
     return {"skill": skill, "out": str(final), "runs": len(recipe["runs"]), "steps": recipe_steps(recipe),
             "seconds": time.perf_counter() - start, "identical": identical}  # fmt: skip
