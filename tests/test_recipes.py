@@ -21,7 +21,8 @@ def test_each_shipped_recipe_is_the_chain_its_shipped_residual_records(skill):
         assert len(made) == len(students), skill
         if len(students) > 1:
             total = sum(s["weight"] for s in students)
-            np.testing.assert_allclose(shipped.weights, [s["weight"] / total for s in students])
+            weights = shipped.weights or [1 / len(made)] * len(made)  # None: equal
+            np.testing.assert_allclose(weights, [s["weight"] / total for s in students])
         for student, member in zip(students, made):
             opts, meta = student["options"], member.meta
             assert meta["distilled_from"]["sha256"] == teacher.digest
