@@ -34,7 +34,10 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 
+from gym_legged.threads import one_blas_thread
 
+
+@one_blas_thread  # as the collector's shards run their experts
 def _probe(num_envs: int, threads: int, seconds: float, seed: int, barrier) -> dict:
     """Alternate 20-step blocks of a standing and a walking vector env for ``seconds``
     (starting when every probe process has warmed up: ``barrier``).

@@ -43,6 +43,7 @@ import gym_legged  # noqa: F401  (registers Go1Locomotion-v0)
 from datasets_scripts.staging import ACTION, DYNAMICS, GOAL, STATE, CollectPlan, Staging
 from gym_legged.go1.experts import make_expert
 from gym_legged.go1.skills import SKILL_COMMAND_RANGES, SKILLS
+from gym_legged.threads import one_blas_thread
 
 ENV_ID = "Go1Locomotion-v0"
 CONTROL_HZ = 50
@@ -153,6 +154,7 @@ class ShardCollector:
             )
         return self.quota - committed
 
+    @one_blas_thread  # the experts' small matrix products: faster on one thread, the same bits
     def run(self) -> ShardResult:
         """Collect what the shard still lacks. Returns this run's counts."""
         t0 = time.perf_counter()

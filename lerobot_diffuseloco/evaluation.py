@@ -55,6 +55,7 @@ from gym_legged.gait import GAITS, gait_shares
 from gym_legged.go1.constants import CONTROL_DT
 from gym_legged.go1.skills import SKILLS, skills_serving
 from gym_legged.policy import LocomotionPolicy
+from gym_legged.threads import one_blas_thread
 
 DEFAULT_ENV = "Go1Locomotion-v0"
 DEFAULT_TRIALS = 32
@@ -421,6 +422,7 @@ def tracking_errors(target: float, measured: np.ndarray) -> tuple[np.ndarray, np
     return np.abs(target - y).mean(1) * scale, np.abs(target - y.mean(1)) * scale
 
 
+@one_blas_thread  # the experts' small matrix products: faster on one thread, the same bits
 def run_trials(
     policy: LocomotionPolicy,
     task: str,

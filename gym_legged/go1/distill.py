@@ -55,6 +55,7 @@ from gym_legged.go1.residual import (
     valid_scale,
 )
 from gym_legged.go1.skills import SKILL_COMMAND_RANGES, check_skill
+from gym_legged.threads import one_blas_thread
 
 __all__ = ["HISTORY", "ROUNDS", "TEACHER_DIR", "distill", "windows"]
 
@@ -163,6 +164,7 @@ def _save_round(path: Path, feats, labels, alive, falls: int) -> None:
     tmp.replace(path)
 
 
+@one_blas_thread  # the teacher's and student's numpy products: faster on one thread, the same bits
 def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: Path | None = None,
             history: int = HISTORY, rounds: int = ROUNDS, num_envs: int = 128, round_s: float = 10.0,
             grad_steps: int = 400, batch_size: int = 4096, hidden: int = 256, lr: float = 1e-3, seed: int = 0,
