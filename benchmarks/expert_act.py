@@ -1,6 +1,7 @@
 """The source experts' cost per robot-step, with numpy's BLAS on its default threads or on one.
 
     .venv/bin/python benchmarks/expert_act.py [--robots 25 64] [--procs 1 2] [--seconds 6] [--json OUT]
+    .venv/bin/python benchmarks/expert_act.py --distill 2 [--json OUT]
 
 The four shipped experts (``make_expert``) act on one batch of ``--robots`` observations
 each call, as the collector runs them (every expert on the whole batch). For each
@@ -14,6 +15,13 @@ whose cores are all busy OpenBLAS's spinning threads cost much more than they bu
 
 It prints microseconds per robot-step (the four experts' calls over the robots, each
 process's own clock, averaged) and the ratio of the two settings, measured in the same run.
+
+``--distill N`` instead times N pairs of one-round distillations of the shipped trot
+teacher (``distill-expert``'s defaults, 128 robots for 10 s and 400 updates, the teacher
+driving), alternately on BLAS's default (``distill.__wrapped__``, the function without its
+limit) and on one thread (``distill``), in one process, and checks that the two students
+are the same bits. The first call of the process (imports, first allocations) is left
+out of the medians.
 """
 
 from __future__ import annotations
@@ -71,13 +79,55 @@ def measure(procs: int, robots: int, seconds: float) -> dict[str, float]:
     return {s: sum(r[s] for r in results) / procs for s in SETTINGS}
 
 
+def distill_pairs(pairs: int) -> dict:
+    """Seconds of each one-round distillation, by setting, and whether the students agree."""
+    import tempfile
+
+    import numpy as np
+
+    from gym_legged.go1.distill import TEACHER_DIR, distill
+    from gym_legged.go1.residual import load_residual
+
+    runs = {"default": distill.__wrapped__, "one": distill}
+    times: dict[str, list[float]] = {s: [] for s in SETTINGS}
+    students = []
+    with tempfile.TemporaryDirectory(prefix="bench_distill_") as tmp:
+        order = ["default", "one"] * pairs
+        for k, setting in enumerate(["one", *order]):  # a first call to warm up, not counted
+            t0 = time.perf_counter()
+            runs[setting]("trot", f"{tmp}/w{k}", f"{tmp}/r{k}", teacher=TEACHER_DIR / "trot.npz", rounds=1,
+                          residual_scale=0.6, label=f"{setting} {k}")  # fmt: skip
+            if k:
+                times[setting].append(time.perf_counter() - t0)
+            students.append(load_residual(f"{tmp}/r{k}/trot.npz").arrays())
+    same = all(np.array_equal(students[0][key], s[key]) for s in students for key in students[0])
+    return {"seconds": times, "same_bits": same}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--robots", type=int, nargs="+", default=[25, 64])
     p.add_argument("--procs", type=int, nargs="+", default=[1, 2])
     p.add_argument("--seconds", type=float, default=6.0, help="seconds of alternating blocks per case")
+    p.add_argument("--distill", type=int, default=0, metavar="N", help="time N pairs of one-round distillations")
     p.add_argument("--json", default=None)
     args = p.parse_args()
+    if args.distill:
+        import statistics
+
+        r = distill_pairs(args.distill)
+        med = {s: statistics.median(r["seconds"][s]) for s in SETTINGS}
+        print(
+            "one-round distillations of trot's teacher: "
+            + ", ".join(
+                f"{s} {' '.join(f'{t:.1f}' for t in r['seconds'][s])} s (median {med[s]:.1f})" for s in SETTINGS
+            )
+        )
+        print(f"default / one: {med['default'] / med['one']:.2f}x; the students the same bits: {r['same_bits']}")
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(r, f, indent=1)
+        return
     rows = []
     print(f"machine: {os.cpu_count()} CPUs; load average {os.getloadavg()[0]:.1f} before")
     print(f"{'processes':>9} {'robots':>6} {'default BLAS':>14} {'one thread':>12} {'default / one':>14}")
