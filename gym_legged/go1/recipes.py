@@ -328,7 +328,6 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
         files[name] = residual_path(skill, folder)
     final = residual_path(skill, out_dir)
     out = final if distilled is None else residual_path(skill, Path(out_dir) / "teachers")
-    out.parent.mkdir(parents=True, exist_ok=True)
     _ship([files[n] for n in recipe["ship"]], out)
     made = _members(load_residual(out))
     identical = None
