@@ -349,10 +349,10 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
         _ship(made_files, final, weights=[s["weight"] for s in distilled])
         if student_before is not None:  # the same students, each bit for bit, in the same shares
             students, ours = _members(student_before), load_residual(final)
-            made = _members(ours)
-            same_count = len(made) == len(students) and _weights(ours) == _weights(student_before)
+            made_students = _members(ours)
+            same_count = len(made_students) == len(students) and _weights(ours) == _weights(student_before)
             identical = dict(identical or {}) | {
-                s["name"]: same_count and _same_bits(made[i], students[i]) for i, s in enumerate(distilled)
+                s["name"]: same_count and _same_bits(made_students[i], students[i]) for i, s in enumerate(distilled)
             }
     return {"skill": skill, "out": str(final), "runs": len(recipe["runs"]), "steps": recipe_steps(recipe),
             "seconds": time.perf_counter() - start, "identical": identical}  # fmt: skip
