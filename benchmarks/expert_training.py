@@ -6,7 +6,9 @@ Three figures, each the median over ``--rounds`` blocks timed back to back, inte
 - env+expert: :class:`~gym_legged.go1.residual_train.ResidualTrainEnv` stepped with zero
   residuals (physics, the gait expert in numpy, the features and the reward);
 - ppo: stable-baselines3 PPO learning on that env with the shipped recipe (rollouts of 32
-  steps, 5 epochs of minibatches of 1024; what ``diffuseloco train-experts`` runs).
+  steps, 5 epochs of minibatches of 1024; what ``diffuseloco train-experts`` runs);
+- with ``--update-threads N``, also ppo with its updates (``PPO.train``) on N torch threads,
+  the rollouts still on one: the updates run while the physics threads wait.
 
     .venv/bin/python benchmarks/expert_training.py --json expert_training.json
 """
@@ -52,12 +54,20 @@ def env_expert(robots: int, steps: int) -> float:
     return rate
 
 
-def ppo(robots: int, steps: int) -> float:
+def ppo(robots: int, steps: int, update_threads: int = 1) -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
+    class _PPO(PPO):
+        def train(self) -> None:
+            torch.set_num_threads(update_threads)
+            try:
+                super().train()
+            finally:
+                torch.set_num_threads(1)
+
     env = VecNormalize(ResidualTrainEnv("trot", num_envs=robots), gamma=0.98)
-    model = PPO("MlpPolicy", env, n_steps=32, batch_size=min(1024, 32 * robots), n_epochs=5, gamma=0.98,
+    model = _PPO("MlpPolicy", env, n_steps=32, batch_size=min(1024, 32 * robots), n_epochs=5, gamma=0.98,
                 policy_kwargs={"net_arch": {"pi": [128, 128], "vf": [256, 256]}, "log_std_init": -1.0,
                                "activation_fn": torch.nn.Tanh}, device="cpu", seed=0)  # fmt: skip
     model.learn(32 * robots)  # warm-up: one rollout and one update
@@ -73,19 +83,34 @@ def main() -> None:
     ap.add_argument("--robots", type=int, default=128)
     ap.add_argument("--steps", type=int, default=160, help="control steps per block (a multiple of 32)")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument(
+        "--update-threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also time PPO with its updates on N torch threads",
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    if args.update_threads is not None and args.update_threads < 1:
+        ap.error(f"--update-threads must be a positive number of threads, got {args.update_threads}")
     torch.set_num_threads(1)
     runs = {"env": [], "env+expert": [], "ppo": []}
+    if args.update_threads:
+        runs[f"ppo, updates on {args.update_threads} threads"] = []
     for _ in range(args.rounds):
         runs["env"].append(env_only(args.robots, args.steps))
         runs["env+expert"].append(env_expert(args.robots, args.steps))
         runs["ppo"].append(ppo(args.robots, args.steps))
+        if args.update_threads:
+            runs[f"ppo, updates on {args.update_threads} threads"].append(
+                ppo(args.robots, args.steps, args.update_threads)
+            )
     result = {k: statistics.median(v) for k, v in runs.items()}
     out = {"robots": args.robots, "steps": args.steps, "rounds": args.rounds, "env_steps_per_s": result,
            "ppo_over_env": result["ppo"] / result["env"], "runs": runs}  # fmt: skip
     for k, v in result.items():
-        print(f"{k:12s} {v:8.0f} env steps/s  ({v / result['env']:.2f} x env)")
+        print(f"{k:28s} {v:8.0f} env steps/s  ({v / result['env']:.2f} x env)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
