@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
@@ -150,7 +149,7 @@ def _distill_expert(args: argparse.Namespace) -> int:
 
 
 def _ensemble_residuals(args: argparse.Namespace) -> int:
-    from gym_legged.go1.residual import ResidualEnsemble, load_residual, residual_path
+    from gym_legged.go1.residual import ResidualEnsemble, load_residual, residual_path, valid_weight
 
     out = Path(args.out)
     if args.unpack is not None:
@@ -166,7 +165,7 @@ def _ensemble_residuals(args: argparse.Namespace) -> int:
     if args.weights is not None and len(args.weights) != len(args.members):
         raise ValueError(f"--weights needs one weight per residual file: {len(args.members)} files, "
                          f"{len(args.weights)} weights")  # fmt: skip
-    if args.weights is not None and not all(math.isfinite(w) and w > 0 for w in args.weights):
+    if args.weights is not None and not all(valid_weight(w) for w in args.weights):
         raise ValueError(f"--weights must be positive numbers, one per residual file, got {args.weights}")
     file_weights = args.weights or [1.0] * len(args.members)
     members, sources, weights = [], [], []

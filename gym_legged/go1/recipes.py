@@ -60,6 +60,7 @@ from gym_legged.go1.residual import (
     ResidualMLP,
     load_residual,
     residual_path,
+    valid_weight,
 )
 from gym_legged.go1.skills import SKILLS, check_skill
 
@@ -146,7 +147,7 @@ def _students(source: str, skill: str, entry, runs: dict) -> list[dict]:
             valid = sorted({*DISTILL_OPTIONS} if single else {*DISTILL_OPTIONS, "name", "weight"})
             _fail(source, here, f"unknown key(s) {unknown}; valid: {valid}")
         weight = d.get("weight", 1)
-        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) or weight <= 0:
+        if not valid_weight(weight):
             _fail(source, here, f"weight must be a positive number (its share of the students' ensemble), "
                   f"got {weight!r}")  # fmt: skip
         opts = {**defaults, **{k: v for k, v in d.items() if k in DISTILL_OPTIONS}}

@@ -91,6 +91,11 @@ def valid_scale(scale) -> bool:
     return isinstance(scale, (int, float)) and not isinstance(scale, bool) and 0.0 < scale <= 1.0
 
 
+def valid_weight(weight) -> bool:
+    """Whether ``weight`` is a member's share of a :class:`ResidualEnsemble`: a finite number above 0."""
+    return isinstance(weight, (int, float)) and not isinstance(weight, bool) and math.isfinite(weight) and weight > 0
+
+
 #: Width of :func:`features`.
 FEATURES = 42 + 3 + 8 + 12 + 3
 
@@ -336,9 +341,7 @@ class ResidualEnsemble:
                 )
         if weights is not None:
             weights = list(weights)
-            if len(weights) != len(members) or not all(
-                isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w) and w > 0 for w in weights
-            ):
+            if len(weights) != len(members) or not all(valid_weight(w) for w in weights):
                 raise ValueError(f"an ensemble's weights must be {len(members)} positive numbers, one per member, "
                                  f"got {weights!r}")  # fmt: skip
             total = float(sum(weights))
