@@ -95,17 +95,14 @@ def main() -> None:
     if args.update_threads is not None and args.update_threads < 1:
         ap.error(f"--update-threads must be a positive number of threads, got {args.update_threads}")
     torch.set_num_threads(1)
-    runs = {"env": [], "env+expert": [], "ppo": []}
-    if args.update_threads:
-        runs[f"ppo, updates on {args.update_threads} threads"] = []
+    threaded = f"ppo, updates on {args.update_threads} threads" if args.update_threads else None
+    runs = {"env": [], "env+expert": [], "ppo": []} | ({threaded: []} if threaded else {})
     for _ in range(args.rounds):
         runs["env"].append(env_only(args.robots, args.steps))
         runs["env+expert"].append(env_expert(args.robots, args.steps))
         runs["ppo"].append(ppo(args.robots, args.steps))
-        if args.update_threads:
-            runs[f"ppo, updates on {args.update_threads} threads"].append(
-                ppo(args.robots, args.steps, args.update_threads)
-            )
+        if threaded:
+            runs[threaded].append(ppo(args.robots, args.steps, args.update_threads))
     result = {k: statistics.median(v) for k, v in runs.items()}
     out = {"robots": args.robots, "steps": args.steps, "rounds": args.rounds, "env_steps_per_s": result,
            "ppo_over_env": result["ppo"] / result["env"], "runs": runs}  # fmt: skip
