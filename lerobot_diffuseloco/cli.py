@@ -203,7 +203,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         given.append("--method")
     if given:
         raise ValueError(f"--reproduce takes every run's options from its recipe; drop {' '.join(given)} (only "
-                         f"--skills, --work-dir, --residual-dir, --threads and --device apply)")  # fmt: skip
+                         f"--skills, --work-dir, --residual-dir, --threads, --update-threads and --device "
+                         f"apply)")  # fmt: skip
     recipes = load_recipes(Path(args.reproduce))
     missing = [s for s in args.skills if s not in recipes]
     if missing:
@@ -216,7 +217,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     for skill in args.skills:
         report = reproduce(skill, Path(args.work_dir), Path(args.residual_dir), recipes=recipes,
                            compare_with=residual_path(skill, RESIDUAL_DIR), threads=args.threads,
-                           device=args.device)  # fmt: skip
+                           device=args.device, update_threads=args.update_threads)  # fmt: skip
         same = report["identical"]
         verdict = ("no shipped file to compare with" if same is None else
                    "bit for bit the shipped residual" if all(same.values()) else
@@ -242,7 +243,7 @@ def _train_experts(args: argparse.Namespace) -> int:
             result = residual_train.train(skill, Path(args.work_dir), out_dir=Path(args.residual_dir), steps=args.steps,
                                     num_envs=args.robots_rl, seed=args.seed, randomization=args.randomization,
                                     threads=args.threads, device=args.device,
-                                    push_interval=args.push_interval,
+                                    update_threads=args.update_threads, push_interval=args.push_interval,
                                     init_from=_init_from(args.init_from, skill),
                                     residual_scale=args.residual_scale, gamma=args.gamma,
                                     tracking_weight=args.tracking_weight,
@@ -369,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--robots-rl", type=int, default=128, help="residual: robots stepped together")
     tr.add_argument("--randomization", default="shifted", help="residual: dynamics preset of the training robots")
     tr.add_argument("--threads", type=int, default=None, help="residual: physics threads (default: all cores)")
+    tr.add_argument("--update-threads", type=int, default=None,
+                    help="residual: torch threads of PPO's updates (default: as many as the physics threads; "
+                    "the rollouts' policy runs on one torch thread unless --threads is given)")  # fmt: skip
     tr.add_argument("--push-interval", type=float, default=2.0, help="residual: seconds between pushes of the "
                     "training robots (the evaluation's shifted condition: 5)")  # fmt: skip
     tr.add_argument("--residual-scale", type=float, default=RESIDUAL_SCALE,

@@ -363,6 +363,40 @@ def test_tiny_training_run_resumes_and_exports_the_sb3_actor(tmp_path):
         train("gallop", work, out_dir=out)
 
 
+def test_ppo_updates_run_on_update_threads_and_the_rollouts_on_threads(tmp_path, monkeypatch):
+    import torch
+    from stable_baselines3 import PPO
+
+    from gym_legged.go1.residual_train import ResidualTrainEnv, train
+
+    seen = {"update": [], "rollout": []}
+    ppo_train, step_wait = PPO.train, ResidualTrainEnv.step_wait
+
+    def recording_train(self):
+        seen["update"].append(torch.get_num_threads())
+        return ppo_train(self)
+
+    def recording_step_wait(self):
+        seen["rollout"].append(torch.get_num_threads())
+        return step_wait(self)
+
+    monkeypatch.setattr(PPO, "train", recording_train)
+    monkeypatch.setattr(ResidualTrainEnv, "step_wait", recording_step_wait)
+    before = torch.get_num_threads()
+    try:
+        train("turn_left", tmp_path / "w", out_dir=tmp_path / "o", steps=384, num_envs=4, threads=1,
+              update_threads=2)  # fmt: skip
+        assert seen["update"] == [2, 2, 2] and set(seen["rollout"]) == {1} and len(seen["rollout"]) == 96
+        seen["update"].clear()
+        train("turn_left", tmp_path / "w1", out_dir=tmp_path / "o", steps=128, num_envs=4, threads=1)
+        assert seen["update"] == [1]  # by default as many as the physics threads
+        with pytest.raises(ValueError, match=r"update_threads \(--update-threads\) must be a positive integer, got 0"):
+            train("turn_left", tmp_path / "w2", out_dir=tmp_path / "o", steps=128, num_envs=4, update_threads=0)
+        assert not (tmp_path / "w2").exists()
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_warm_start_copies_the_actor_holds_it_through_the_critic_warmup_and_records_it(tmp_path, shipped_single):
     from gym_legged.go1.residual_train import train
 

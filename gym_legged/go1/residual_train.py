@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -347,7 +348,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
           history: int = HISTORY, estimator: Path | None = None, sensor_noise_scale: float | None = None,
           privileged_velocity: bool = False, velocity_noise: float | None = None,
-          label: str | None = None) -> dict:  # fmt: skip
+          label: str | None = None, update_threads: int | None = None) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -355,6 +356,13 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     resumes from the last one, and a larger ``steps`` extends a finished run. Larger scale
     is a matter of arguments: more robots per step (``num_envs``), physics ``threads`` (all
     cores by default), and ``device="cuda"`` for PPO's network updates.
+
+    ``update_threads``: torch threads of PPO's updates (default: as many as the physics
+    threads, all cores unless ``threads`` is given), while the policy's forward passes
+    during the rollouts run on ``threads`` torch threads (default 1). The physics threads
+    sit idle during an update; on the 2-core machine a 1 M-step run took 303 s with its
+    updates on 2 threads against 331 s on 1 (docs/experts.md). Not part of the recipe:
+    another thread count computes other bits of the same training.
 
     ``init_from`` (a residual ``.npz``, e.g. the shipped one) warm-starts a new run: the
     actor (its hidden widths too: a distilled student's are wider) and the observation
@@ -407,7 +415,11 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     if not isinstance(privileged_velocity, bool):
         raise ValueError(f"privileged_velocity must be True or False, got {privileged_velocity!r}")
     velocity_noise = _check_velocity_noise(velocity_noise, privileged_velocity)
-    torch.set_num_threads(threads or 1)
+    if update_threads is not None and (isinstance(update_threads, bool) or not isinstance(update_threads, int)
+                                       or update_threads < 1):  # fmt: skip
+        raise ValueError(f"update_threads (--update-threads) must be a positive integer, got {update_threads!r}")
+    rollout_threads, update_threads = threads or 1, update_threads or threads or os.cpu_count() or 1
+    torch.set_num_threads(rollout_threads)
     ckpt = Path(work_dir) / skill
     model_file, norm_file, log_file = ckpt / "model.zip", ckpt / "vecnormalize.pkl", ckpt / "log.jsonl"
     init_file = ckpt / "init_from.json"  # the warm start's record, so that a resumed run still knows it
@@ -511,6 +523,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
             return True
 
         def _on_rollout_start(self) -> None:
+            torch.set_num_threads(rollout_threads)
             if init is not None:
                 _set_actor_trainable(self.model, self.model.num_timesteps >= critic_warmup)
 
@@ -528,11 +541,13 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
             if self.model.num_timesteps - self.last_ckpt >= checkpoint_every:
                 save()
                 self.last_ckpt = self.model.num_timesteps
+            torch.set_num_threads(update_threads)  # PPO's update follows: the physics threads are idle
 
     if remaining > 0:
         cb = Progress()
         model.learn(remaining, callback=cb, reset_num_timesteps=False)
         cb.bar.close()
+        torch.set_num_threads(rollout_threads)
         save()
     seconds = time.perf_counter() - start
     total = int(model.num_timesteps) + (init["steps"] if init else 0)
