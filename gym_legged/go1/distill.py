@@ -77,19 +77,25 @@ _CONFIG_ABSENT = {"push_velocity": None, "fall_weight": 1.0, "overrides": {}, "t
 _RESERVED = {"push_interval": "push_interval (--push-interval)", "push_velocity": "push_velocity (--push-velocity)"}
 
 
-def windows(feats: np.ndarray, t: np.ndarray, n: np.ndarray, history: int) -> np.ndarray:
+def windows(feats: np.ndarray, t: np.ndarray, n: np.ndarray, history: int, out: np.ndarray | None = None) -> np.ndarray:
     """The student's inputs for steps ``t`` of robots ``n`` of one rollout.
 
     ``feats`` is (T, N, FEATURES): :func:`~gym_legged.go1.residual.features` at each step
     of robots that all started at step 0. The sensor history is rebuilt from the
     features' first SENSORS columns the way :class:`SensorHistory` builds it as it goes:
     the readings of steps t - history + 1 .. t - 1, oldest first, those before step 0
-    standing for step 0's.
+    standing for step 0's. ``out`` (len(t), input width) receives them in place.
     """
-    x = [feats[t, n]]
+    steps, robots, width = feats.shape
+    rows = feats.reshape(steps * robots, width)  # row gathers: about 2x faster than feats[t, n]
+    if out is None:
+        out = np.empty((len(t), width + SENSORS * (history - 1)), feats.dtype)
+    out[:, :width] = rows[t * robots + n]
+    col = width
     for k in range(history - 1, 0, -1):
-        x.append(feats[np.maximum(t - k, 0), n, :SENSORS])
-    return np.concatenate(x, axis=1)
+        out[:, col : col + SENSORS] = rows[np.maximum(t - k, 0) * robots + n, :SENSORS]
+        col += SENSORS
+    return out
 
 
 def _rollout(env, teacher: ResidualExpert, gen: GaitExpert, scale: float, student: ResidualMLP | None,
@@ -335,12 +341,14 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
                                    "distill_steps": done * num_envs * steps})  # fmt: skip
 
     def batch(gen_rng: np.random.Generator):
-        xs, ys = [], []
-        for r, pick in _draw(data, batch_size, gen_rng):
+        x, y = np.empty((batch_size, width), np.float32), np.empty((batch_size, 12), np.float32)
+        i = 0
+        for r, pick in _draw(data, batch_size, gen_rng):  # each round's draws fill the next rows
             feats, labels, tt, nn, _ = data[r]
-            xs.append(windows(feats, tt[pick], nn[pick], history))
-            ys.append(labels[tt[pick], nn[pick]])
-        return (torch.as_tensor(np.concatenate(xs), device=device), torch.as_tensor(np.concatenate(ys), device=device))
+            windows(feats, tt[pick], nn[pick], history, out=x[i : i + len(pick)])
+            y[i : i + len(pick)] = labels[tt[pick], nn[pick]]
+            i += len(pick)
+        return torch.as_tensor(x, device=device), torch.as_tensor(y, device=device)
 
     start = time.perf_counter()
     falls = []
