@@ -6,9 +6,11 @@ Three figures, each the median over ``--rounds`` blocks timed back to back, inte
 - env+expert: :class:`~gym_legged.go1.residual_train.ResidualTrainEnv` stepped with zero
   residuals (physics, the gait expert in numpy, the features and the reward);
 - ppo: stable-baselines3 PPO learning on that env with the shipped recipe (rollouts of 32
-  steps, 5 epochs of minibatches of 1024; what ``diffuseloco train-experts`` runs);
+  steps, 5 epochs of minibatches of 1024), everything on one torch thread (what
+  ``diffuseloco train-experts`` ran until its ``--update-threads`` came);
 - with ``--update-threads N``, also ppo with its updates (``PPO.train``) on N torch threads,
-  the rollouts still on one: the updates run while the physics threads wait.
+  the rollouts still on one: the updates run while the physics threads wait (``N`` = the
+  cores is what ``train-experts`` runs now).
 
     .venv/bin/python benchmarks/expert_training.py --json expert_training.json
 """
