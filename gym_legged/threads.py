@@ -20,7 +20,7 @@ import functools
 from collections.abc import Callable
 from typing import TypeVar
 
-__all__ = ["blas_threads", "one_blas_thread"]
+__all__ = ["blas_threads", "keeps_torch_threads", "one_blas_thread"]
 
 F = TypeVar("F", bound=Callable)
 
@@ -30,6 +30,28 @@ def blas_threads() -> list[int]:
     from threadpoolctl import threadpool_info
 
     return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+
+def keeps_torch_threads(fn: F) -> F:
+    """Decorate ``fn``, which sets torch's thread count for its own work, to restore the caller's after it.
+
+    :func:`~gym_legged.go1.residual_train.train` runs its rollouts on one torch thread; before
+    this, a :func:`~gym_legged.go1.distill.distill` that followed it in the same process
+    (``train-experts --reproduce``) inherited that one thread for its Adam steps, 39 s a round
+    where two threads take 28-33 s.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        import torch
+
+        before = torch.get_num_threads()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            torch.set_num_threads(before)
+
+    return wrapper
 
 
 def one_blas_thread(fn: F) -> F:

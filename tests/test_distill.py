@@ -123,6 +123,34 @@ def test_distill_is_deterministic(tmp_path):
     assert one.keys() == two.keys() and all(np.array_equal(one[k], two[k]) for k in one)
 
 
+def test_distill_steps_on_its_own_torch_threads_whatever_ran_before(tmp_path, monkeypatch):
+    """train-experts --reproduce runs PPO (its rollouts on one torch thread) and then the
+    students in one process: the students' Adam steps must not inherit that one thread."""
+    import os
+
+    import torch
+
+    from gym_legged.go1.residual_train import train
+
+    seen = []
+    adam_step = torch.optim.Adam.step
+    monkeypatch.setattr(torch.optim.Adam, "step", lambda self, *a, **k: (seen.append(torch.get_num_threads()),
+                                                                        adam_step(self, *a, **k))[1])  # fmt: skip
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(3)
+        train("turn_left", tmp_path / "p", out_dir=tmp_path / "po", steps=128, num_envs=4, threads=1)
+        assert torch.get_num_threads() == 3  # train() restores its caller's count
+        torch.set_num_threads(1)
+        distill("turn_right", tmp_path / "a", tmp_path / "ra", teacher=TEACHER, history=2, rounds=1, **TINY)
+        assert set(seen[-3:]) == {os.cpu_count()} and torch.get_num_threads() == 1  # all cores, then restored
+        distill("turn_right", tmp_path / "b", tmp_path / "rb", teacher=TEACHER, history=2, rounds=1, threads=1,
+                **TINY)  # fmt: skip
+        assert set(seen[-3:]) == {1}
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_distill_pushes_as_hard_as_asked_and_records_it(tmp_path, monkeypatch):
     made = []
     make_vec = gym.make_vec

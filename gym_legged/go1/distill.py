@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 from pathlib import Path
 
@@ -55,7 +56,7 @@ from gym_legged.go1.residual import (
     valid_scale,
 )
 from gym_legged.go1.skills import SKILL_COMMAND_RANGES, check_skill
-from gym_legged.threads import one_blas_thread
+from gym_legged.threads import keeps_torch_threads, one_blas_thread
 
 __all__ = ["HISTORY", "ROUNDS", "TEACHER_DIR", "distill", "windows"]
 
@@ -171,6 +172,7 @@ def _save_round(path: Path, feats, labels, alive, falls: int) -> None:
 
 
 @one_blas_thread  # the teacher's and student's numpy products: faster on one thread, the same bits
+@keeps_torch_threads  # the Adam steps on `threads` (all cores), the caller's count restored after
 def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: Path | None = None,
             history: int = HISTORY, rounds: int = ROUNDS, num_envs: int = 128, round_s: float = 10.0,
             grad_steps: int = 400, batch_size: int = 4096, hidden: int = 256, lr: float = 1e-3, seed: int = 0,
@@ -199,7 +201,8 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
     trained on its generator's odometry on the true base velocity instead (as a privileged
     teacher runs), so that its labels track as it does knowing the velocity; the teacher's
     residual is unchanged, and the student's generator still runs on its odometry.
-    Larger scale is a matter of arguments (``num_envs``, physics ``threads``, ``device``).
+    Larger scale is a matter of arguments (``num_envs``, physics and torch ``threads``, all
+    cores by default, ``device``); the caller's torch thread count is restored after.
     """
     import gymnasium as gym
     import torch
@@ -286,8 +289,7 @@ def distill(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, teacher: P
     config_file.write_text(json.dumps(config, indent=1))
 
     torch.manual_seed(seed)
-    if threads:
-        torch.set_num_threads(threads)
+    torch.set_num_threads(threads or os.cpu_count() or 1)  # whatever a caller's code set before
     width = input_width(history)
     net = torch.nn.Sequential(torch.nn.Linear(width, hidden), torch.nn.Tanh(), torch.nn.Linear(hidden, hidden),
                               torch.nn.Tanh(), torch.nn.Linear(hidden, 12)).to(device)  # fmt: skip

@@ -41,6 +41,7 @@ from gym_legged.go1.residual import (
     valid_scale,
 )
 from gym_legged.go1.skills import SKILL_COMMAND_RANGES, check_skill
+from gym_legged.threads import keeps_torch_threads
 
 __all__ = ["ResidualTrainEnv", "reward", "train"]
 
@@ -340,6 +341,7 @@ def _warm_start(model, venv, mlp: ResidualMLP, residual_scale: float, history: i
     venv.obs_rms.count = float(mlp.meta.get("steps", 1e6))
 
 
+@keeps_torch_threads  # its rollouts on one torch thread, its updates on more; the caller's count restored after
 def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int = 4_000_000, num_envs: int = 128,
           seed: int = 0, randomization: str = "shifted", threads: int | None = None,
           checkpoint_every: int = 200_000, device: str = "cpu", push_interval: float | None = 2.0,
