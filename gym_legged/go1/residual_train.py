@@ -363,8 +363,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     threads, all cores unless ``threads`` is given), while the policy's forward passes
     during the rollouts run on ``threads`` torch threads (default 1). The physics threads
     sit idle during an update; on the 2-core machine a 1 M-step run took 303 s with its
-    updates on 2 threads against 331 s on 1 (docs/experts.md). Not part of the recipe:
-    another thread count computes other bits of the same training.
+    updates on 2 threads against 331 s on 1, to the same bits (docs/experts.md). Not part
+    of the recipe.
 
     ``init_from`` (a residual ``.npz``, e.g. the shipped one) warm-starts a new run: the
     actor (its hidden widths too: a distilled student's are wider) and the observation
