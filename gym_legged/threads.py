@@ -37,8 +37,8 @@ def keeps_torch_threads(fn: F) -> F:
 
     :func:`~gym_legged.go1.residual_train.train` runs its rollouts on one torch thread; before
     this, a :func:`~gym_legged.go1.distill.distill` that followed it in the same process
-    (``train-experts --reproduce``) inherited that one thread for its Adam steps, 39 s a round
-    where two threads take 28-33 s.
+    (``train-experts --reproduce``) inherited that one thread for its Adam steps, 37-43 s a
+    round where two threads take 28-34 s.
     """
 
     @functools.wraps(fn)

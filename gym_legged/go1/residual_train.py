@@ -549,7 +549,6 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
         cb = Progress()
         model.learn(remaining, callback=cb, reset_num_timesteps=False)
         cb.bar.close()
-        torch.set_num_threads(rollout_threads)
         save()
     seconds = time.perf_counter() - start
     total = int(model.num_timesteps) + (init["steps"] if init else 0)
