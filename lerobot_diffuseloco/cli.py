@@ -189,7 +189,8 @@ _RECIPE_FLAGS = {"steps": "--steps", "seed": "--seed", "robots_rl": "--robots-rl
                  "tracking_weight": "--tracking-weight", "contact_weight": "--contact-weight",
                  "history": "--history", "estimator": "--estimator", "init_from": "--init-from",
                  "sensor_noise_scale": "--sensor-noise-scale",
-                 "privileged_velocity": "--privileged-velocity", "velocity_noise": "--velocity-noise"}  # fmt: skip
+                 "privileged_velocity": "--privileged-velocity", "velocity_noise": "--velocity-noise",
+                 "physics_dt": "--physics-dt"}  # fmt: skip
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -251,7 +252,7 @@ def _train_experts(args: argparse.Namespace) -> int:
                                     estimator=_estimator_file(args.estimator, skill),
                                     sensor_noise_scale=args.sensor_noise_scale,
                                     privileged_velocity=args.privileged_velocity,
-                                    velocity_noise=args.velocity_noise)  # fmt: skip
+                                    velocity_noise=args.velocity_noise, physics_dt=args.physics_dt)  # fmt: skip
             print(f"{skill}: {result['steps']:,} env steps, {result['seconds_this_run']:.0f} s this run -> "
                   f"{result['out']}")  # fmt: skip
         return 0
@@ -345,6 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "real-time control run)")  # fmt: skip
     demo.set_defaults(func=_demo)
 
+    from gym_legged.go1.constants import PHYSICS_DT
     from gym_legged.go1.experts import RESIDUAL_DIR, TRAINED_PARAMS
     from gym_legged.go1.residual import CONTACT_WEIGHT, GAMMA, HISTORY, RESIDUAL_SCALE, TRACKING_WEIGHT
     from gym_legged.go1.skills import SKILLS
@@ -404,6 +406,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "correlated over 0.2 s) on the velocity the training robots see, so that the teacher does "
                     "not lean on a precision its student's sensors cannot give; a resumed run needs its "
                     "checkpoint's")  # fmt: skip
+    tr.add_argument("--physics-dt", type=float, default=PHYSICS_DT, metavar="S",
+                    help=f"residual: the training robots' physics timestep (default {PHYSICS_DT}, the env's); 0.004 "
+                    "halves the physics steps per env step (the expert is still evaluated and distilled at the "
+                    "env's); a resumed run needs its checkpoint's")  # fmt: skip
     tr.add_argument("--device", default="cpu", help="residual: torch device of the PPO updates (cpu, cuda)")
     tr.add_argument("--work-dir", default="outputs/experts", help="residual: checkpoints (a rerun resumes from them)")
     tr.add_argument("--residual-dir", default=str(RESIDUAL_DIR), help="residual: where the trained residuals go "

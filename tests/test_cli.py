@@ -126,12 +126,12 @@ def test_train_experts_trains_a_residual_and_resumes(tmp_path, capsys):
     wider = [*args[:-4], "--work-dir", str(tmp_path / "w2"), "--residual-dir", str(tmp_path / "o2"),
              "--residual-scale", "0.4", "--gamma", "0.99", "--tracking-weight", "2",
              "--contact-weight", "1", "--history", "2", "--sensor-noise-scale", "0", "--privileged-velocity",
-             "--velocity-noise", "0.05"]  # fmt: skip
+             "--velocity-noise", "0.05", "--physics-dt", "0.004"]  # fmt: skip
     assert main(wider) == 0
     meta = ResidualMLP.load(tmp_path / "o2" / "trot.npz").meta
     assert meta["residual_scale"] == 0.4 and meta["gamma"] == 0.99 and meta["tracking_weight"] == 2.0
     assert meta["contact_weight"] == 1.0 and meta["history"] == 2 and meta["sensor_noise_scale"] == 0.0
-    assert meta["privileged_velocity"] is True and meta["velocity_noise"] == 0.05
+    assert meta["privileged_velocity"] is True and meta["velocity_noise"] == 0.05 and meta["physics_dt"] == 0.004
     assert main(["train-experts", "--skills", "gallop"]) == 2
     assert "unknown skill 'gallop'; valid skills" in capsys.readouterr().err
     assert main(["train-experts", "--skills", "trot", "--init-from", str(tmp_path / "work")]) == 2

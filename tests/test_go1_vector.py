@@ -52,6 +52,34 @@ def test_vector_env_matches_the_single_env_step_for_step(threads):
         np.testing.assert_allclose(vinfo["base_lin_vel"][0], sinfo["base_lin_vel"], atol=1e-3)
 
 
+def test_a_coarser_physics_step_in_both_envs():
+    # physics_dt 0.004: five physics steps per control step, the vector env still the
+    # single env's physics, and the latency drawn in steps of 4 ms.
+    kw = {"fixed_command": (0.4, 0.0, 0.0), "physics_dt": 0.004, "action_latency_range": (0.006, 0.006)}
+    envs = gym.make_vec("Go1Locomotion-v0", num_envs=2, **kw)
+    single = gym.make("Go1Locomotion-v0", **kw)
+    assert envs.unwrapped.models[0].opt.timestep == single.unwrapped.model.opt.timestep == 0.004
+    assert envs.unwrapped.frame_skip == single.unwrapped.frame_skip == 5 and single.unwrapped.dt == pytest.approx(0.02)
+    _, vinfo = envs.reset(seed=0)
+    _, sinfo = single.reset(seed=0)
+    assert vinfo["dynamics"][0, -1] == sinfo["dynamics"][-1] == np.float32(0.008)  # round(1.5) = 2 steps of 4 ms
+    fine = gym.make("Go1Locomotion-v0", **{**kw, "physics_dt": 0.002})
+    assert fine.reset(seed=0)[1]["dynamics"][-1] == np.float32(0.006)
+    rng = np.random.default_rng(0)
+    moved = []
+    for _ in range(50):
+        a = np.repeat(rng.uniform(-0.3, 0.3, size=(1, 12)).astype(np.float32), 2, axis=0)
+        vobs, _, vterm, _, _ = envs.step(a)
+        sobs, _, sterm, _, _ = single.step(a[0])
+        fobs, *_ = fine.step(a[0])
+        np.testing.assert_allclose(vobs["robot_io"][0], sobs["robot_io"], atol=1e-3)
+        assert vterm[0] == sterm
+        moved.append(np.abs(sobs["robot_io"] - fobs["robot_io"]).max())
+    assert max(moved) > 1e-3  # the coarser step is other physics, not the default's under another name
+    with pytest.raises(ValueError, match=r"physics_dt must divide the control period \(0.02 s\)"):
+        gym.make_vec("Go1Locomotion-v0", num_envs=2, physics_dt=0.003)
+
+
 def test_each_robot_draws_its_own_dynamics():
     envs = gym.make_vec("Go1Locomotion-v0", num_envs=4, randomization="dataset")
     _, info = envs.reset(seed=0)

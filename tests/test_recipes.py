@@ -95,6 +95,10 @@ def test_reproduce_runs_the_chain_resumably_and_the_same_bits_twice(tmp_path):
     reproduce("turn_left", tmp_path / "w5", tmp_path / "o5", recipes=teacher, threads=1)
     meta = ResidualMLP.load(tmp_path / "o5" / "turn_left.npz").meta
     assert meta["privileged_velocity"] is True and meta["velocity_noise"] == 0.05
+    coarse = load_recipes(_tiny(tmp_path, [{"name": "c", "stages": [128], "num_envs": 4, "physics_dt": 0.004}], ["c"],
+                                "coarse.json"))  # fmt: skip
+    reproduce("turn_left", tmp_path / "w6", tmp_path / "o6", recipes=coarse, threads=1)
+    assert ResidualMLP.load(tmp_path / "o6" / "turn_left.npz").meta["physics_dt"] == 0.004
     # A folder that holds a run of other options is refused before anything trains.
     changed = load_recipes(_tiny(tmp_path, [{**runs[0], "gamma": 0.98}], ["a"], "changed.json"))
     with pytest.raises(ValueError, match=r"turn_left run 'a': .* holds a run with gamma 0.99 \(recipe: 0.98\)"):
@@ -251,9 +255,9 @@ def test_unknown_skill_unreadable_file_and_missing_recipe_are_refused(tmp_path):
 def test_cli_reproduce_refuses_the_options_a_recipe_sets(tmp_path, capsys):
     from lerobot_diffuseloco.cli import main
 
-    assert main(["train-experts", "--reproduce", "--steps", "5", "--gamma", "0.9"]) == 2
+    assert main(["train-experts", "--reproduce", "--steps", "5", "--gamma", "0.9", "--physics-dt", "0.004"]) == 2
     err = capsys.readouterr().err
-    assert "--reproduce takes every run's options from its recipe; drop --steps --gamma" in err
+    assert "--reproduce takes every run's options from its recipe; drop --steps --gamma --physics-dt" in err
     path = _tiny(tmp_path, [{"name": "a", "stages": [128]}], ["a"])
     assert main(["train-experts", "--reproduce", str(path), "--skills", "pace", "--work-dir", str(tmp_path / "w")]) == 2
     assert "has no recipe for ['pace'] (it has ['turn_left'])" in capsys.readouterr().err

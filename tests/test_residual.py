@@ -578,3 +578,23 @@ def test_a_privileged_teacher_may_train_on_a_velocity_with_a_correlated_error(tm
         train("trot", tmp_path / "w3", out_dir=out, steps=128, num_envs=4, threads=1, privileged_velocity=True,
               velocity_noise=-0.1)  # fmt: skip
     assert not (tmp_path / "w3").exists()
+
+
+def test_train_on_a_coarser_physics_step(tmp_path):
+    # physics_dt reaches the training robots, is recorded when not the default, and a
+    # resumed run must keep it.
+    from gym_legged.go1.residual_train import ResidualTrainEnv, train
+
+    env = ResidualTrainEnv("trot", num_envs=2, num_threads=1, physics_dt=0.004)
+    assert env.env.unwrapped.frame_skip == 5
+    env.close()
+    work, out = tmp_path / "work", tmp_path / "out"
+    train("trot", work, out_dir=out, steps=128, num_envs=4, threads=1, physics_dt=0.004)
+    assert ResidualMLP.load(out / "trot.npz").meta["physics_dt"] == 0.004
+    with pytest.raises(ValueError, match="was trained with physics_dt 0.004, not 0.002"):
+        train("trot", work, out_dir=out, steps=256, num_envs=4, threads=1)
+    train("trot", tmp_path / "w2", out_dir=tmp_path / "o2", steps=128, num_envs=4, threads=1)
+    assert "physics_dt" not in ResidualMLP.load(tmp_path / "o2" / "trot.npz").meta  # the default: by its absence
+    with pytest.raises(ValueError, match=r"physics_dt must divide the control period"):
+        train("trot", tmp_path / "w3", out_dir=out, steps=128, num_envs=4, threads=1, physics_dt=0.003)
+    assert not (tmp_path / "w3").exists()

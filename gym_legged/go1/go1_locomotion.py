@@ -14,7 +14,7 @@ from gym_legged.go1 import model as go1_model
 from gym_legged.go1 import task as go1_task
 from gym_legged.go1.randomize import DomainRandomization, ModelRandomizer, resolve
 
-FRAME_SKIP = round(c.CONTROL_DT / c.PHYSICS_DT)
+FRAME_SKIP = round(c.CONTROL_DT / c.PHYSICS_DT)  # the default's; an env's own is config.frame_skip
 
 
 def make_config(kwargs: dict[str, Any]) -> go1_task.Go1Config:
@@ -82,13 +82,15 @@ def reset_sim(model, data, handles: SimHandles, dynamics, rng: np.random.Generat
     mujoco.mj_forward(model, data)
 
 
-def step_sim(model, data, target: np.ndarray, last_target: np.ndarray, latency: int) -> None:
-    """One control period: the previous target for ``latency`` physics steps, then ``target``."""
+def step_sim(model, data, target: np.ndarray, last_target: np.ndarray, latency: int,
+             frame_skip: int = FRAME_SKIP) -> None:  # fmt: skip
+    """One control period of ``frame_skip`` physics steps: the previous target for ``latency``
+    of them, then ``target``."""
     if latency > 0:
         data.ctrl[:] = last_target
         mujoco.mj_step(model, data, nstep=latency)
     data.ctrl[:] = target
-    mujoco.mj_step(model, data, nstep=FRAME_SKIP - latency)
+    mujoco.mj_step(model, data, nstep=frame_skip - latency)
 
 
 class Go1LocomotionEnv(MujocoEnv):
@@ -99,7 +101,7 @@ class Go1LocomotionEnv(MujocoEnv):
     speed in m/s, yaw rate in rad/s, all in the body frame) and must track it. The policy
     sends joint position targets at 50 Hz; MuJoCo's position actuators track them as a PD
     loop (Kp 35 N m/rad, Kd 0.5 N m s/rad, torque limits 23.7 / 23.7 / 35.55 N m) at
-    500 Hz physics. The model is Unitree's URDF built in code (:mod:`gym_legged.go1.model`,
+    500 Hz physics (``physics_dt``). The model is Unitree's URDF built in code (:mod:`gym_legged.go1.model`,
     every number's source in :mod:`gym_legged.go1.constants`). The robot's I/O and the goal
     are kept apart in the observation, as DiffuseLoco embeds them separately.
 
@@ -206,6 +208,7 @@ class Go1LocomotionEnv(MujocoEnv):
     | ``reset_noise_scale`` | 0.0 | uniform joint-angle noise at reset (rad) |
     | ``max_tilt`` | 1.0 | roll / pitch (rad) beyond which the robot has fallen |
     | ``min_base_height`` | 0.12 | trunk height (m) under which the robot has fallen |
+    | ``physics_dt`` | 0.002 | physics timestep (s), dividing the 0.02 s control period; 0.004 (MuJoCo Playground's Go1 rate) takes half the physics steps, for training |
     | ``render_mode`` | None | ``"rgb_array"`` or ``"depth_array"`` (offscreen; headless: set ``MUJOCO_GL=egl`` or ``osmesa``) |
     | ``width``, ``height`` | 480, 480 | render size (pixels) |
     | ``camera_name`` | ``"tracking"`` | a camera following the trunk |
@@ -232,11 +235,12 @@ class Go1LocomotionEnv(MujocoEnv):
     ) -> None:
         self.config = make_config(dict(kwargs))
         cfg = self.config
-        self._spec = go1_model.build_spec(cfg.terrain, step_height=cfg.step_height, ramp_angle=cfg.ramp_angle)
+        self._spec = go1_model.build_spec(cfg.terrain, step_height=cfg.step_height, ramp_angle=cfg.ramp_angle,
+                                          physics_dt=cfg.physics_dt)  # fmt: skip
         # The model is built in code; MujocoEnv wants an existing path, so it gets the builder's.
         super().__init__(
             model_path=go1_model.__file__,
-            frame_skip=FRAME_SKIP,
+            frame_skip=cfg.frame_skip,
             observation_space=observation_space(cfg),
             render_mode=render_mode,
             width=width,
@@ -270,7 +274,7 @@ class Go1LocomotionEnv(MujocoEnv):
                     f"options['command'] must be three numbers (vx, vy, wz) within +-{go1_task.COMMAND_LIMITS}, "
                     f"got {options['command']!r}"
                 )
-        self._dynamics = self.config.randomization.sample(self.np_random)
+        self._dynamics = self.config.randomization.sample(self.np_random, self.config.physics_dt)
         reset_sim(self.model, self.data, self.handles, self._dynamics, self.np_random, self.config.reset_noise_scale)
         self.task.reset(np.array([0]), self.np_random, [self._dynamics], command=command)
         robot_io, goal = self.task.observe(self.task.measure(self._sim_state()), self.np_random)
@@ -284,7 +288,7 @@ class Go1LocomotionEnv(MujocoEnv):
         if task.push_steps is not None and len(task.pushes_due()):
             v = self.config.randomization.push_velocity
             self.data.qvel[0:2] += self.np_random.uniform(-v, v, size=2)
-        step_sim(self.model, self.data, target, task.last_target_list, task.latency_steps)
+        step_sim(self.model, self.data, target, task.last_target_list, task.latency_steps, self.frame_skip)
         robot_io, goal, reward, fell, reason, info = task.step_one(
             self.data.sensordata, self.data.qpos, a, target, self.np_random
         )

@@ -221,13 +221,15 @@ def _add_terrain(spec: mujoco.MjSpec, terrain: str, step_height: float, ramp_ang
         raise ValueError(f"terrain must be one of {sorted(TERRAINS)}, got {terrain!r}")
 
 
-def build_spec(terrain: str = "flat", step_height: float = 0.05, ramp_angle: float = 0.1) -> mujoco.MjSpec:
+def build_spec(terrain: str = "flat", step_height: float = 0.05, ramp_angle: float = 0.1,
+               physics_dt: float = c.PHYSICS_DT) -> mujoco.MjSpec:  # fmt: skip
     """The Go1 on ``terrain`` (one of :data:`TERRAINS`), as an editable ``MjSpec``.
 
     Args:
         terrain: ``"flat"``, ``"step"`` or ``"ramp"``.
         step_height: height of the step (m), for ``terrain="step"``.
         ramp_angle: slope of the ramp (rad), for ``terrain="ramp"``.
+        physics_dt: the physics timestep (s); the Menagerie Go1's 0.002 by default.
     """
     if terrain not in TERRAINS:
         raise ValueError(f"terrain must be one of {sorted(TERRAINS)}, got {terrain!r}")
@@ -236,7 +238,7 @@ def build_spec(terrain: str = "flat", step_height: float = 0.05, ramp_angle: flo
     spec.compiler.fusestatic = True
     spec.compiler.autolimits = True
     spec.compiler.degree = False  # every angle here is in radians
-    spec.option.timestep = c.PHYSICS_DT
+    spec.option.timestep = physics_dt
     # Elliptic friction cones with a high impedance ratio, as the Menagerie Go1: feet that
     # do not creep under load (pyramidal cones let a loaded foot slide slowly).
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC

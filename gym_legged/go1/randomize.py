@@ -115,14 +115,14 @@ class DomainRandomization:
     def fields_as_keywords(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls) if not f.name.startswith("_"))
 
-    def sample(self, rng: np.random.Generator) -> EpisodeDynamics:
-        """Draw one episode's dynamics."""
+    def sample(self, rng: np.random.Generator, physics_dt: float = c.PHYSICS_DT) -> EpisodeDynamics:
+        """Draw one episode's dynamics (the latency rounded to whole physics steps of ``physics_dt``)."""
 
         def u(r: Range) -> float:
             return float(r[0]) if r[0] == r[1] else float(rng.uniform(*r))
 
         lo, hi = self.com_offset_range
-        latency_steps = round(u(self.action_latency_range) / c.PHYSICS_DT)
+        latency_steps = round(u(self.action_latency_range) / physics_dt)
         return EpisodeDynamics(
             friction=u(self.friction_range),
             added_mass=u(self.added_mass_range),
@@ -133,6 +133,7 @@ class DomainRandomization:
             joint_friction=u(self.joint_friction_range),
             joint_damping=u(self.joint_damping_range),
             latency_steps=int(latency_steps),
+            physics_dt=float(physics_dt),
         )
 
 
@@ -149,6 +150,7 @@ class EpisodeDynamics:
     joint_friction: float = c.JOINT_FRICTION
     joint_damping: float = c.JOINT_DAMPING
     latency_steps: int = 0
+    physics_dt: float = c.PHYSICS_DT  # the step of latency_steps (s)
 
     #: Names of :meth:`as_array`'s entries, in order.
     NAMES = (
@@ -162,7 +164,7 @@ class EpisodeDynamics:
             [
                 self.friction, self.added_mass, *self.com_offset, self.kp_factor, self.kd_factor,
                 self.motor_strength, self.joint_friction, self.joint_damping,
-                self.latency_steps * c.PHYSICS_DT,
+                self.latency_steps * self.physics_dt,
             ],
             dtype=np.float32,
         )  # fmt: skip

@@ -17,7 +17,8 @@ recipes, and for some skills an ensemble of several such runs. ``expert_recipes.
   ``randomization``, ``push_interval``, ``residual_scale``, ``gamma``, ``tracking_weight``,
   ``contact_weight``, ``history``, ``sensor_noise_scale`` (0: a teacher on exact readings),
   ``privileged_velocity`` (a teacher on the true base velocity), ``velocity_noise`` (an
-  error on that velocity in training);
+  error on that velocity in training), ``physics_dt`` (the training robots' physics
+  timestep: 0.004 halves the physics steps);
 * ``ship``: the runs whose residuals make the shipped file, one (the file is that
   residual) or several (a :class:`~gym_legged.go1.residual.ResidualEnsemble` of them, in
   this order).
@@ -82,7 +83,8 @@ SHIPPED_RECIPES = Path(__file__).with_name("expert_recipes.json")
 #: A run's options: the keywords of :func:`~gym_legged.go1.residual_train.train` a recipe
 #: may set; absent, each takes train()'s default (:func:`options`).
 OPTION_NAMES = ("seed", "num_envs", "randomization", "push_interval", "residual_scale", "gamma", "tracking_weight",
-                "contact_weight", "history", "sensor_noise_scale", "privileged_velocity", "velocity_noise")  # fmt: skip
+                "contact_weight", "history", "sensor_noise_scale", "privileged_velocity", "velocity_noise",
+                "physics_dt")  # fmt: skip
 _KEYS = {"name", "stages", "init_from", "note", *OPTION_NAMES}
 #: A skill's ``distill`` entry: the keywords of :func:`~gym_legged.go1.distill.distill` it may set.
 DISTILL_OPTIONS = ("history", "rounds", "num_envs", "round_s", "grad_steps", "batch_size", "hidden", "lr", "seed",
@@ -325,7 +327,7 @@ def reproduce(skill: str, work_dir: Path, out_dir: Path, recipes: dict | None = 
                   gamma=run["gamma"], tracking_weight=run["tracking_weight"], contact_weight=run["contact_weight"],
                   history=run["history"], sensor_noise_scale=run["sensor_noise_scale"],
                   privileged_velocity=run["privileged_velocity"], velocity_noise=run["velocity_noise"],
-                  label=f"{skill}/{name}", **train_kwargs)  # fmt: skip
+                  physics_dt=run["physics_dt"], label=f"{skill}/{name}", **train_kwargs)  # fmt: skip
         files[name] = residual_path(skill, folder)
     final = residual_path(skill, out_dir)
     out = final if distilled is None else residual_path(skill, Path(out_dir) / "teachers")

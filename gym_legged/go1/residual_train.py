@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from gym_legged.go1.constants import PHYSICS_DT
 from gym_legged.go1.estimator import GyroEstimator
 from gym_legged.go1.experts import PRIVILEGED_VELOCITY, RESIDUAL_DIR, GaitExpert, trained_params
 from gym_legged.go1.residual import (
@@ -91,7 +92,9 @@ class ResidualTrainEnv(VecEnv):
     ``privileged_velocity``) adds an error to that velocity, on each planar axis: a
     stationary Ornstein-Uhlenbeck process of that rms and a correlation time of
     :data:`VELOCITY_NOISE_TAU`, drawn per robot from the env's seed, so that the teacher
-    does not lean on a precision that a student's sensors cannot give.
+    does not lean on a precision that a student's sensors cannot give. ``physics_dt``
+    is the env's physics timestep (0.004 trains on half the physics steps of the
+    evaluation's 0.002).
     """
 
     def __init__(self, skill: str, num_envs: int = 128, randomization: str = "shifted", episode_s: float = 10.0,
@@ -100,7 +103,7 @@ class ResidualTrainEnv(VecEnv):
                  tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
                  history: int = HISTORY, estimator: GyroEstimator | None = None,
                  sensor_noise_scale: float | None = None, privileged_velocity: bool = False,
-                 velocity_noise: float | None = None) -> None:  # fmt: skip
+                 velocity_noise: float | None = None, physics_dt: float = PHYSICS_DT) -> None:  # fmt: skip
         import gymnasium as gym
         from gymnasium import spaces
 
@@ -114,7 +117,7 @@ class ResidualTrainEnv(VecEnv):
         self.env = gym.make_vec("Go1Locomotion-v0", num_envs=num_envs, num_threads=num_threads,
                                 randomization=randomization, vx_range=vx, vy_range=vy, wz_range=wz,
                                 command_resample_interval=command_interval, max_episode_steps=self.steps,
-                                push_interval=push_interval, **noise)  # fmt: skip
+                                push_interval=push_interval, physics_dt=physics_dt, **noise)  # fmt: skip
         self.privileged_velocity = bool(privileged_velocity)
         self.velocity_noise = _check_velocity_noise(velocity_noise, self.privileged_velocity)
         self._vel_rng = None
@@ -255,11 +258,11 @@ N_STEPS = 32
 RECIPE_DEFAULTS = {"residual_scale": RESIDUAL_SCALE, "gamma": GAMMA, "tracking_weight": TRACKING_WEIGHT,
                    "contact_weight": CONTACT_WEIGHT, "history": HISTORY, "estimator": None,
                    "estimator_path": None, "sensor_noise_scale": None, "privileged_velocity": False,
-                   "velocity_noise": None}  # fmt: skip
+                   "velocity_noise": None, "physics_dt": PHYSICS_DT}  # fmt: skip
 #: The recipe's entries that are recorded only when they differ from their default (so the
 #: files of a run without them are those made before the options existed); a resumed run
 #: must be given the checkpoint's.
-_BY_ABSENCE = ("sensor_noise_scale", "privileged_velocity", "velocity_noise")
+_BY_ABSENCE = ("sensor_noise_scale", "privileged_velocity", "velocity_noise", "physics_dt")
 #: The correlation time (s) of ``velocity_noise``'s error: about that of the leg
 #: odometry's error, which the generator filters over a few steps.
 VELOCITY_NOISE_TAU = 0.2
@@ -286,6 +289,16 @@ def _check_noise(scale) -> float | None:
         raise ValueError(f"sensor_noise_scale must be a number from 0 (exact readings) to 10, or None (the "
                          f"randomization preset's), got {scale!r}")  # fmt: skip
     return float(scale)
+
+
+def _check_physics_dt(dt) -> float:
+    """``physics_dt`` as a float, or the env's error naming what it accepts."""
+    from gym_legged.go1.task import Go1Config
+
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)):
+        raise ValueError(f"physics_dt (--physics-dt) must be a number of seconds, got {dt!r}; the default is "
+                         f"{PHYSICS_DT}")  # fmt: skip
+    return Go1Config(physics_dt=dt).physics_dt
 
 
 def _check_velocity_noise(noise, privileged: bool) -> float | None:
@@ -350,7 +363,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
           tracking_weight: float = TRACKING_WEIGHT, contact_weight: float = CONTACT_WEIGHT,
           history: int = HISTORY, estimator: Path | None = None, sensor_noise_scale: float | None = None,
           privileged_velocity: bool = False, velocity_noise: float | None = None,
-          label: str | None = None, update_threads: int | None = None) -> dict:  # fmt: skip
+          physics_dt: float = PHYSICS_DT, label: str | None = None,
+          update_threads: int | None = None) -> dict:  # fmt: skip
     """Train (or resume) ``skill``'s residual with PPO; writes ``out_dir/<skill>.npz``.
 
     Checkpoints (SB3 model and normalizer) go to ``work_dir/<skill>/`` every
@@ -399,6 +413,13 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     distillation and the evaluation feed the teacher the velocity as it is. Recorded when
     set; a resumed run must be given its checkpoint's.
 
+    ``physics_dt``: the training robots' physics timestep (s; the env's ``physics_dt``).
+    The default, 0.002, is the env's and the evaluation's; 0.004 (MuJoCo Playground's Go1
+    rate) halves the physics steps per env step, and the residual then meets the finer
+    physics only when it is evaluated or distilled (:mod:`~gym_legged.go1.distill` runs at
+    the env's default). Recorded when not the default; a resumed run must be given its
+    checkpoint's.
+
     ``label`` names the run on the progress bar (default: the skill).
     """
     import torch
@@ -417,6 +438,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     if not isinstance(privileged_velocity, bool):
         raise ValueError(f"privileged_velocity must be True or False, got {privileged_velocity!r}")
     velocity_noise = _check_velocity_noise(velocity_noise, privileged_velocity)
+    physics_dt = _check_physics_dt(physics_dt)
     if update_threads is not None and (isinstance(update_threads, bool) or not isinstance(update_threads, int)
                                        or update_threads < 1):  # fmt: skip
         raise ValueError(f"update_threads (--update-threads) must be a positive integer, got {update_threads!r}")
@@ -462,7 +484,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
               "estimator": None if est is None else est.record(estimator),
               "estimator_path": None if est is None else str(estimator),
               "sensor_noise_scale": sensor_noise_scale, "privileged_velocity": privileged_velocity,
-              "velocity_noise": velocity_noise}  # fmt: skip
+              "velocity_noise": velocity_noise, "physics_dt": physics_dt}  # fmt: skip
     for key in _BY_ABSENCE:
         was = saved.get(key, RECIPE_DEFAULTS[key])
         if resuming and was != recipe[key]:
@@ -480,7 +502,8 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
                            history=recipe["history"], estimator=est,
                            sensor_noise_scale=recipe.get("sensor_noise_scale"),
                            privileged_velocity=recipe.get("privileged_velocity", False),
-                           velocity_noise=recipe.get("velocity_noise"))  # fmt: skip
+                           velocity_noise=recipe.get("velocity_noise"),
+                           physics_dt=recipe.get("physics_dt", PHYSICS_DT))  # fmt: skip
     recipe["residual_scale"] = residual_scale = env.residual_scale
     if resuming:
         venv = VecNormalize.load(str(norm_file), env)

@@ -92,6 +92,7 @@ class Go1Config:
     reset_noise_scale: float = 0.0
     max_tilt: float = 1.0
     min_base_height: float = 0.12
+    physics_dt: float = c.PHYSICS_DT
 
     def __post_init__(self) -> None:
         if self.terrain not in TERRAINS:
@@ -131,6 +132,19 @@ class Go1Config:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        dt = self.physics_dt
+        substeps = round(c.CONTROL_DT / dt) if isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0 else 0
+        if not (1 <= substeps <= 20 and abs(substeps * dt - c.CONTROL_DT) < 1e-9):
+            raise ValueError(
+                f"physics_dt must divide the control period ({c.CONTROL_DT} s) into 1 to 20 physics steps "
+                f"(0.001, 0.002, 0.004, 0.005, 0.01, 0.02, ...), got {dt!r}; the default is {c.PHYSICS_DT}"
+            )
+        object.__setattr__(self, "physics_dt", float(dt))
+
+    @property
+    def frame_skip(self) -> int:
+        """Physics steps per control step: the control period over ``physics_dt``."""
+        return round(c.CONTROL_DT / self.physics_dt)
 
     @classmethod
     def keywords(cls) -> tuple[str, ...]:
@@ -142,7 +156,8 @@ class SimState:
     """What the task reads from N simulators after a control step (arrays of N rows).
 
     Sensor readings are MuJoCo's, evaluated at the start of the last physics substep
-    (2 ms before the end of the control period), as a robot's sensors lag its state.
+    (one physics step, 2 ms by default, before the end of the control period), as a
+    robot's sensors lag its state.
     """
 
     sensordata: np.ndarray  # (N, 62), laid out as gym_legged.go1.model.SENSOR_LAYOUT

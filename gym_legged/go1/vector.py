@@ -17,7 +17,6 @@ from mujoco import rollout
 from gym_legged.go1 import model as go1_model
 from gym_legged.go1 import task as go1_task
 from gym_legged.go1.go1_locomotion import (
-    FRAME_SKIP,
     SimHandles,
     format_observation,
     make_config,
@@ -78,7 +77,8 @@ class Go1LocomotionVectorEnv(VectorEnv):
         self.config = cfg = make_config(dict(kwargs))
         self.num_envs = num_envs
         self.max_episode_steps = max_episode_steps
-        base = go1_model.build_spec(cfg.terrain, step_height=cfg.step_height, ramp_angle=cfg.ramp_angle).compile()
+        base = go1_model.build_spec(cfg.terrain, step_height=cfg.step_height, ramp_angle=cfg.ramp_angle,
+                                    physics_dt=cfg.physics_dt).compile()  # fmt: skip
         self.models = [base] + [copy.deepcopy(base) for _ in range(num_envs - 1)]
         self._datas = [mujoco.MjData(m) for m in self.models]  # used to reset, then the state array rules
         self.handles = [SimHandles(m) for m in self.models]
@@ -92,9 +92,10 @@ class Go1LocomotionVectorEnv(VectorEnv):
         self._qpos_slice = slice(1, 1 + base.nq)  # FULLPHYSICS state: time, qpos, qvel, ...
         self._qvel_slice = slice(1 + base.nq, 1 + base.nq + base.nv)
         self._sensordata = np.zeros((num_envs, base.nsensordata))
-        self._out_state = np.zeros((num_envs, FRAME_SKIP, nstate))
-        self._out_sensordata = np.zeros((num_envs, FRAME_SKIP, base.nsensordata))
-        self._substep = np.arange(FRAME_SKIP)
+        self.frame_skip = cfg.frame_skip
+        self._out_state = np.zeros((num_envs, self.frame_skip, nstate))
+        self._out_sensordata = np.zeros((num_envs, self.frame_skip, base.nsensordata))
+        self._substep = np.arange(self.frame_skip)
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._dynamics = [None] * num_envs
@@ -147,7 +148,7 @@ class Go1LocomotionVectorEnv(VectorEnv):
         # Control per physics substep: the previous target during each robot's latency.
         delayed = self._substep < task.latency[:, None]  # (N, substeps)
         control = np.where(delayed[..., None], task.last_target[:, None, :], targets[:, None, :])
-        self._rollout.rollout(self.models, self._scratch, self._state, control, nstep=FRAME_SKIP,
+        self._rollout.rollout(self.models, self._scratch, self._state, control, nstep=self.frame_skip,
                               state=self._out_state, sensordata=self._out_sensordata, skip_checks=True)  # fmt: skip
         self._state[:] = self._out_state[:, -1]
         self._sensordata[:] = self._out_sensordata[:, -1]
@@ -232,7 +233,7 @@ class Go1LocomotionVectorEnv(VectorEnv):
     def _reset_envs(self, idx: np.ndarray, command: np.ndarray | None) -> None:
         rng = self._np_random
         for i in idx:
-            self._dynamics[i] = self.config.randomization.sample(rng)
+            self._dynamics[i] = self.config.randomization.sample(rng, self.config.physics_dt)
             reset_sim(self.models[i], self._datas[i], self.handles[i], self._dynamics[i], rng,
                       self.config.reset_noise_scale)  # fmt: skip
             self._store(i)
