@@ -142,11 +142,21 @@ def check_overrides(condition: str, overrides: Mapping[str, Any] | None) -> dict
     Keys are :class:`~gym_legged.go1.randomize.DomainRandomization` fields (each also an env
     keyword): ranges as ``(low, high)``, scalars as numbers. They ablate one part of a
     condition, e.g. ``{"sensor_noise_scale": 0}`` (exact sensors) or ``{"push_velocity": 0}``
-    (no pushes). Returns them with ranges as tuples of floats.
+    (no pushes). ``physics_dt`` (the env's physics timestep, e.g. 0.004) runs the trials on
+    another physics step: how much a policy leans on the integrator's. Returns them with
+    ranges as tuples of floats.
     """
     from gym_legged.go1.randomize import check_overrides as check
+    from gym_legged.go1.task import Go1Config
 
-    return check(CONDITIONS[check_condition(condition)], overrides)
+    rest = dict(overrides or {})
+    dt = rest.pop("physics_dt", None)
+    checked = check(CONDITIONS[check_condition(condition)], rest)
+    if "physics_dt" in (overrides or {}):
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)):
+            raise ValueError(f"the physics_dt override must be a number of seconds (e.g. 0.004), got {dt!r}")
+        checked["physics_dt"] = Go1Config(physics_dt=dt).physics_dt
+    return checked
 
 
 def condition_label(condition: str, overrides: Mapping[str, Any] | None) -> str:

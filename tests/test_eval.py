@@ -282,6 +282,11 @@ def test_overrides_replace_parts_of_the_condition_and_are_recorded(stand_result)
     assert soft["overrides"] == {"kp_factor_range": [0.5, 0.5]}
     assert soft["tasks"]["turn_left"]["rp_angvel"] != stand_result["tasks"]["turn_left"]["rp_angvel"]
     assert "stand [nominal, kp_factor_range=0.5,0.5, 3 trials]" in format_table(soft)
+    # Another physics step: other numbers, recorded like an override.
+    coarse = evaluate("stand", trials=3, tasks=["turn_left"], overrides={"physics_dt": 0.004}, **FAST)
+    assert coarse["overrides"] == {"physics_dt": 0.004}
+    assert coarse["tasks"]["turn_left"]["rp_angvel"] != stand_result["tasks"]["turn_left"]["rp_angvel"]
+    assert "stand [nominal, physics_dt=0.004, 3 trials]" in format_table(coarse)
 
 
 def test_per_sensor_noise_overrides():
@@ -308,6 +313,8 @@ def test_bad_overrides_name_the_problem():
         evaluate("stand", overrides={"push_interval": None})
     with pytest.raises(ValueError, match="joint_vel_noise_scale must be a finite number >= 0"):
         evaluate("stand", overrides={"joint_vel_noise_scale": -0.5})
+    with pytest.raises(ValueError, match=r"physics_dt must divide the control period \(0.02 s\)"):
+        evaluate("stand", overrides={"physics_dt": 0.003})
 
 
 def test_bad_input_names_the_valid_choices(tmp_path):
