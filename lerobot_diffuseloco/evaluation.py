@@ -151,7 +151,12 @@ def check_overrides(condition: str, overrides: Mapping[str, Any] | None) -> dict
 
     rest = dict(overrides or {})
     dt = rest.pop("physics_dt", None)
-    checked = check(CONDITIONS[check_condition(condition)], rest)
+    try:
+        checked = check(CONDITIONS[check_condition(condition)], rest)
+    except ValueError as e:
+        if str(e).startswith("unknown randomization override"):  # the one key that is not the randomization's
+            raise ValueError(f"{e}, and physics_dt (the physics timestep, e.g. 0.004)") from None
+        raise
     if "physics_dt" in (overrides or {}):
         if isinstance(dt, bool) or not isinstance(dt, (int, float)):
             raise ValueError(f"the physics_dt override must be a number of seconds (e.g. 0.004), got {dt!r}")

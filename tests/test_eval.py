@@ -305,7 +305,7 @@ def test_per_sensor_noise_overrides():
 
 
 def test_bad_overrides_name_the_problem():
-    with pytest.raises(ValueError, match=r"override\(s\) \['noise'\]; valid keys: .*friction_range"):
+    with pytest.raises(ValueError, match=r"override\(s\) \['noise'\]; valid keys: .*friction_range.*, and physics_dt"):
         evaluate("stand", overrides={"noise": 0})
     with pytest.raises(ValueError, match=r"friction_range must be finite with low <= high"):
         evaluate("stand", overrides={"friction_range": (2.0, 1.0)})
