@@ -147,7 +147,7 @@ def check_overrides(condition: str, overrides: Mapping[str, Any] | None) -> dict
     ranges as tuples of floats.
     """
     from gym_legged.go1.randomize import check_overrides as check
-    from gym_legged.go1.task import Go1Config
+    from gym_legged.go1.task import check_physics_dt
 
     rest = dict(overrides or {})
     dt = rest.pop("physics_dt", None)
@@ -158,9 +158,7 @@ def check_overrides(condition: str, overrides: Mapping[str, Any] | None) -> dict
             raise ValueError(f"{e}, and physics_dt (the physics timestep, e.g. 0.004)") from None
         raise
     if "physics_dt" in (overrides or {}):
-        if isinstance(dt, bool) or not isinstance(dt, (int, float)):
-            raise ValueError(f"the physics_dt override must be a number of seconds (e.g. 0.004), got {dt!r}")
-        checked["physics_dt"] = Go1Config(physics_dt=dt).physics_dt
+        checked["physics_dt"] = check_physics_dt(dt)
     return checked
 
 

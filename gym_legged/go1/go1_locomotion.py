@@ -82,8 +82,7 @@ def reset_sim(model, data, handles: SimHandles, dynamics, rng: np.random.Generat
     mujoco.mj_forward(model, data)
 
 
-def step_sim(model, data, target: np.ndarray, last_target: np.ndarray, latency: int,
-             frame_skip: int = FRAME_SKIP) -> None:  # fmt: skip
+def step_sim(model, data, target: np.ndarray, last_target: np.ndarray, latency: int, frame_skip: int) -> None:
     """One control period of ``frame_skip`` physics steps: the previous target for ``latency``
     of them, then ``target``."""
     if latency > 0:

@@ -42,6 +42,7 @@ from gym_legged.go1.residual import (
     valid_scale,
 )
 from gym_legged.go1.skills import SKILL_COMMAND_RANGES, check_skill
+from gym_legged.go1.task import check_physics_dt
 from gym_legged.threads import keeps_torch_threads
 
 __all__ = ["ResidualTrainEnv", "reward", "train"]
@@ -291,16 +292,6 @@ def _check_noise(scale) -> float | None:
     return float(scale)
 
 
-def _check_physics_dt(dt) -> float:
-    """``physics_dt`` as a float, or the env's error naming what it accepts."""
-    from gym_legged.go1.task import Go1Config
-
-    if isinstance(dt, bool) or not isinstance(dt, (int, float)):
-        raise ValueError(f"physics_dt (--physics-dt) must be a number of seconds, got {dt!r}; the default is "
-                         f"{PHYSICS_DT}")  # fmt: skip
-    return Go1Config(physics_dt=dt).physics_dt
-
-
 def _check_velocity_noise(noise, privileged: bool) -> float | None:
     if noise is None:
         return None
@@ -438,7 +429,7 @@ def train(skill: str, work_dir: Path, out_dir: Path = RESIDUAL_DIR, steps: int =
     if not isinstance(privileged_velocity, bool):
         raise ValueError(f"privileged_velocity must be True or False, got {privileged_velocity!r}")
     velocity_noise = _check_velocity_noise(velocity_noise, privileged_velocity)
-    physics_dt = _check_physics_dt(physics_dt)
+    physics_dt = check_physics_dt(physics_dt)
     if update_threads is not None and (isinstance(update_threads, bool) or not isinstance(update_threads, int)
                                        or update_threads < 1):  # fmt: skip
         raise ValueError(f"update_threads (--update-threads) must be a positive integer, got {update_threads!r}")

@@ -132,14 +132,7 @@ class Go1Config:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        dt = self.physics_dt
-        substeps = round(c.CONTROL_DT / dt) if isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0 else 0
-        if not (1 <= substeps <= 20 and abs(substeps * dt - c.CONTROL_DT) < 1e-9):
-            raise ValueError(
-                f"physics_dt must divide the control period ({c.CONTROL_DT} s) into 1 to 20 physics steps "
-                f"(0.001, 0.002, 0.004, 0.005, 0.01, 0.02, ...), got {dt!r}; the default is {c.PHYSICS_DT}"
-            )
-        object.__setattr__(self, "physics_dt", float(dt))
+        object.__setattr__(self, "physics_dt", check_physics_dt(self.physics_dt))
 
     @property
     def frame_skip(self) -> int:
@@ -149,6 +142,19 @@ class Go1Config:
     @classmethod
     def keywords(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls))
+
+
+def check_physics_dt(dt) -> float:
+    """A physics timestep (s) as a float, if it divides the control period into 1 to 20 steps;
+    else a ValueError naming the values it takes."""
+    ok = isinstance(dt, (int, float)) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0
+    substeps = round(c.CONTROL_DT / dt) if ok else 0
+    if not (1 <= substeps <= 20 and abs(substeps * dt - c.CONTROL_DT) < 1e-9):
+        raise ValueError(
+            f"physics_dt must divide the control period ({c.CONTROL_DT} s) into 1 to 20 physics steps "
+            f"(0.001, 0.002, 0.004, 0.005, 0.01, 0.02, ...), got {dt!r}; the default is {c.PHYSICS_DT}"
+        )
+    return float(dt)
 
 
 @dataclass
