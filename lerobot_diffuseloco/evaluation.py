@@ -149,16 +149,11 @@ def check_overrides(condition: str, overrides: Mapping[str, Any] | None) -> dict
     from gym_legged.go1.randomize import check_overrides as check
     from gym_legged.go1.task import check_physics_dt
 
-    rest = dict(overrides or {})
-    dt = rest.pop("physics_dt", None)
-    try:
-        checked = check(CONDITIONS[check_condition(condition)], rest)
-    except ValueError as e:
-        if str(e).startswith("unknown randomization override"):  # the one key that is not the randomization's
-            raise ValueError(f"{e}, and physics_dt (the physics timestep, e.g. 0.004)") from None
-        raise
-    if "physics_dt" in (overrides or {}):
-        checked["physics_dt"] = check_physics_dt(dt)
+    overrides = overrides or {}
+    checked = check(CONDITIONS[check_condition(condition)], overrides,
+                    extra={"physics_dt": "the physics timestep, e.g. 0.004"})  # fmt: skip
+    if "physics_dt" in overrides:
+        checked["physics_dt"] = check_physics_dt(overrides["physics_dt"])
     return checked
 
 

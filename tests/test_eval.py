@@ -317,6 +317,24 @@ def test_bad_overrides_name_the_problem():
         evaluate("stand", overrides={"physics_dt": 0.003})
 
 
+def test_physics_dt_is_taken_beside_the_randomization_overrides():
+    from gym_legged.go1.randomize import check_overrides as check_randomization
+    from lerobot_diffuseloco.evaluation import check_overrides
+
+    both = check_overrides("shifted", {"sensor_noise_scale": 0, "physics_dt": 0.004})
+    assert both == {"sensor_noise_scale": 0.0, "physics_dt": 0.004}
+    assert check_overrides("nominal", {"physics_dt": 0.004}) == {"physics_dt": 0.004}
+    with pytest.raises(ValueError, match=r"\['noise'\]; valid keys: .*, and physics_dt \(the physics timestep"):
+        check_overrides("shifted", {"noise": 0, "physics_dt": 0.004})
+    # the randomization's own check leaves a caller's extra key to the caller, and knows no other
+    extra = {"physics_dt": "the physics timestep"}
+    got = check_randomization("shifted", {"physics_dt": "?", "push_velocity": 0}, extra=extra)
+    assert got == {"push_velocity": 0.0}
+    assert check_randomization("shifted", {"physics_dt": "?"}, extra=extra) == {}
+    with pytest.raises(ValueError, match=r"\['physics_dt'\]; valid keys: \[.*'push_velocity'\]$"):
+        check_randomization("shifted", {"physics_dt": 0.004})
+
+
 def test_bad_input_names_the_valid_choices(tmp_path):
     with pytest.raises(ValueError, match=r"unknown task 'walk'.*forward_0.3.*turn_right"):
         evaluate("stand", tasks=["walk"])

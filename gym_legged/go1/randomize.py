@@ -236,22 +236,30 @@ def resolve(randomization: str | DomainRandomization, overrides: dict) -> Domain
 
 
 def check_overrides(randomization: str | DomainRandomization, overrides: Mapping[str, Any] | None,
-                    reserved: Mapping[str, str] | None = None) -> dict[str, Any]:  # fmt: skip
+                    reserved: Mapping[str, str] | None = None,
+                    extra: Mapping[str, str] | None = None) -> dict[str, Any]:  # fmt: skip
     """Keyword ``overrides`` of ``randomization`` (a preset name or an instance), validated.
 
     Keys are :class:`DomainRandomization` fields (each also an env keyword): ranges as
     ``(low, high)``, scalars as numbers. ``reserved`` maps keys the caller sets another way
-    to how (e.g. ``{"push_velocity": "--push-velocity"}``). ValueError names the problem;
-    returns the overrides with ranges as tuples of floats.
+    to how (e.g. ``{"push_velocity": "--push-velocity"}``); ``extra`` maps keys that are not
+    the randomization's but the caller takes beside it to what they are (e.g.
+    ``{"physics_dt": "the physics timestep, e.g. 0.004"}``): they are listed among the valid
+    keys, left to the caller to check, and left out of the result. ValueError names the
+    problem; returns the overrides with ranges as tuples of floats.
     """
     if not overrides:
         return {}
-    reserved = reserved or {}
+    reserved, extra = reserved or {}, extra or {}
     fields = DomainRandomization.fields_as_keywords()
     valid = [k for k in fields if k not in reserved]
-    unknown = sorted(k for k in overrides if k not in fields)
+    unknown = sorted(k for k in overrides if k not in fields and k not in extra)
     if unknown:
-        raise ValueError(f"unknown randomization override(s) {unknown}; valid keys: {valid}")
+        also = "".join(f", and {k} ({what})" for k, what in extra.items())
+        raise ValueError(f"unknown randomization override(s) {unknown}; valid keys: {valid}{also}")
+    overrides = {k: v for k, v in overrides.items() if k not in extra}
+    if not overrides:
+        return {}
     taken = sorted(k for k in overrides if k in reserved)
     if taken:
         raise ValueError(f"{taken} cannot be overridden here: set {', '.join(reserved[k] for k in taken)} instead")
